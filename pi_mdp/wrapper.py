@@ -1,0 +1,186 @@
+"""``PiMDPWrapper``: turn any Gymnasium env that declares its units into a Π-MDP."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import RecordConstructorArgs
+
+from pi_mdp.transform import PiTransform, UnitSpec
+
+__all__ = ["PiMDPWrapper"]
+
+ContextSource = Mapping[str, float] | Callable[[], Mapping[str, float]]
+
+
+def _box_1d(space: gym.Space[Any], what: str, n_units: int) -> spaces.Box:
+    if not isinstance(space, spaces.Box) or len(space.shape) != 1:
+        raise TypeError(f"PiMDPWrapper needs a 1-D Box {what} space, got {space}")
+    if space.shape[0] != n_units:
+        raise ValueError(
+            f"the env's {what} has {space.shape[0]} entries but its units name {n_units}"
+        )
+    return space
+
+
+class PiMDPWrapper(
+    gym.Wrapper[np.ndarray, np.ndarray, np.ndarray, np.ndarray], RecordConstructorArgs
+):
+    """Observations and actions in Π units: the agent sees Φ_Π(s; c), emits a_Π, and the env
+    receives Φ_Π⁻¹(a_Π; c) clipped to its natural actuator limits.
+
+    Units are read from ``env.unwrapped.metadata["units"]`` (plain data or a
+    :class:`~pi_mdp.UnitSpec`) unless given. The context is re-read at every reset (and at every
+    step when ``context_on_step``): from ``context`` if given (a mapping, or a callable returning
+    one), else from ``env.unwrapped.get_context()``, else from attributes
+    ``env.unwrapped.<name>``.
+
+    The action space is the natural action box mapped to Π units at the context seen at
+    construction. Observation entries whose Π-group involves the context get unbounded limits
+    (their Π range moves with the context); context-free entries keep their bounds.
+
+    :param env: the env to wrap (natural units).
+    :param units: its units, if it does not declare them.
+    :param context: where to read the context from, if not from the env.
+    :param context_groups_in_observation: append the context's own dimensionless groups (e.g.
+        cart_mass/pole_mass) to the observation.
+    :param context_on_step: re-read the context at every step, not only at reset.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env[Any, Any],
+        units: UnitSpec | Mapping[str, Any] | None = None,
+        context: ContextSource | None = None,
+        context_groups_in_observation: bool = False,
+        context_on_step: bool = False,
+    ) -> None:
+        RecordConstructorArgs.__init__(
+            self,
+            units=units,
+            context=context,
+            context_groups_in_observation=context_groups_in_observation,
+            context_on_step=context_on_step,
+        )
+        gym.Wrapper.__init__(self, env)
+        if units is None:
+            units = env.unwrapped.metadata.get("units")
+            if units is None:
+                inner = env.unwrapped
+                name = inner.spec.id if inner.spec else type(inner).__name__
+                raise ValueError(
+                    f"env {name} declares no units: set env.unwrapped.metadata['units'] = "
+                    "{'observation': {...}, 'action': {...}, 'context': {...}} or pass "
+                    "PiMDPWrapper(env, units=...)"
+                )
+        self.transform = PiTransform(units)
+        spec = self.transform.spec
+        self._natural_obs_space = _box_1d(
+            env.observation_space, "observation", len(spec.observation)
+        )
+        self._natural_act_space = _box_1d(env.action_space, "action", len(spec.action))
+        self._context_source = context
+        self.context_groups_in_observation = context_groups_in_observation
+        self.context_on_step = context_on_step
+        self._set_context(self._read_context())
+
+        k_act = np.asarray(self.transform.action_scale(self.context))
+        bounds = np.stack(
+            [self._natural_act_space.low * k_act, self._natural_act_space.high * k_act]
+        )
+        self.action_space = spaces.Box(
+            bounds.min(axis=0).astype(np.float32),
+            bounds.max(axis=0).astype(np.float32),
+            dtype=np.float32,
+        )
+        context_free = np.abs(self.transform._obs_exp).sum(axis=1) == 0
+        low = np.where(context_free, self._natural_obs_space.low, -np.inf)
+        high = np.where(context_free, self._natural_obs_space.high, np.inf)
+        n_groups = len(self.transform.basis.context_groups) if context_groups_in_observation else 0
+        self.observation_space = spaces.Box(
+            np.concatenate([low, np.zeros(n_groups)]).astype(np.float32),
+            np.concatenate([high, np.full(n_groups, np.inf)]).astype(np.float32),
+            dtype=np.float32,
+        )
+
+    # ------------------------------------------------------------------ context
+
+    def _read_context(self) -> dict[str, float]:
+        names = self.transform.context_names
+        source = self._context_source
+        inner = self.env.unwrapped
+        if source is not None:
+            raw = source() if callable(source) else source
+        elif hasattr(inner, "get_context"):
+            raw = inner.get_context()
+        else:
+            absent = [n for n in names if not hasattr(inner, n)]
+            if absent:
+                raise AttributeError(
+                    f"cannot read context {absent} from {type(inner).__name__}: it has no "
+                    "get_context() and no such attributes; pass PiMDPWrapper(env, context=...)"
+                )
+            raw = {n: getattr(inner, n) for n in names}
+        if not isinstance(raw, Mapping):
+            raise TypeError(f"the context must be a mapping name -> value, got {raw!r}")
+        missing = [n for n in names if n not in raw]
+        if missing:
+            raise KeyError(f"context {missing} missing from {dict(raw)}; the units declare {names}")
+        context = {n: float(raw[n]) for n in names}
+        self.transform.context_vector(context)  # validates: finite, positive where needed
+        return context
+
+    def _set_context(self, context: dict[str, float]) -> None:
+        # the context is fixed within an episode: compute the scale vectors once, not per step
+        self.context = context
+        self._k_obs = np.asarray(self.transform.observation_scale(context), dtype=np.float64)
+        self._k_act = np.asarray(self.transform.action_scale(context), dtype=np.float64)
+        self._groups = np.asarray(self.transform.context_groups(context), dtype=np.float64)
+
+    # ------------------------------------------------------------------ Φ_Π plumbing
+
+    def observation_to_pi(self, obs: np.ndarray) -> np.ndarray:
+        """Φ_Π of a natural observation at the current context (plus context groups if asked)."""
+        obs_pi = np.asarray(obs, dtype=np.float64) * self._k_obs
+        if self.context_groups_in_observation:
+            obs_pi = np.concatenate([obs_pi, self._groups])
+        return obs_pi.astype(np.float32)
+
+    def action_from_pi(self, action_pi: np.ndarray) -> np.ndarray:
+        """Φ_Π⁻¹ of a Π action at the current context, clipped to the natural actuator limits."""
+        natural = np.asarray(action_pi, dtype=np.float64) / self._k_act
+        space = self._natural_act_space
+        return np.minimum(np.maximum(natural, space.low), space.high).astype(space.dtype)
+
+    # ------------------------------------------------------------------ gym API
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset the env, re-read the context and return the Π observation."""
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._set_context(self._read_context())
+        info = {**info, "context": dict(self.context), "natural_observation": obs}
+        return self.observation_to_pi(obs), info
+
+    def step(
+        self, action: np.ndarray
+    ) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
+        """Map the Π action to newtons (or whatever the env takes) and step."""
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != self.action_space.shape:
+            raise ValueError(
+                f"action must have shape {self.action_space.shape}, got {action.shape}"
+            )
+        if not np.all(np.isfinite(action)):
+            raise ValueError(f"action contains NaN or inf: {action.tolist()}")
+        natural_action = self.action_from_pi(action)
+        obs, reward, terminated, truncated, info = self.env.step(natural_action)
+        if self.context_on_step:
+            self._set_context(self._read_context())
+        info = {**info, "natural_action": natural_action, "natural_observation": obs}
+        return self.observation_to_pi(obs), reward, terminated, truncated, info
