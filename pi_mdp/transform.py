@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
-from typing import Any, TypeVar
+from typing import Any, TypeVar, cast
 
 import numpy as np
 import torch
@@ -194,7 +194,7 @@ class PiTransform:
         bad = bad_finite | bad_sign
         if bad.any():
             row, col = np.argwhere(bad)[0]
-            name, value = self.context_names[col], values[row, col]
+            name, value = self.context_names[col], float(values[row, col])
             reason = (
                 "is not finite"
                 if bad_finite[row, col]
@@ -244,7 +244,8 @@ class PiTransform:
                 f"{what} must have last dimension {exponents.shape[0]}, got shape {tuple(x.shape)}"
             )
         k = self._scale(exponents, context, x)
-        return x / k if inverse else x * k
+        # a torch context with a numpy input gives a tensor: gradients flow to the context
+        return cast(ArrayLike, x / k if inverse else x * k)
 
     def observation_to_pi(self, obs: ArrayLike, context: ContextLike) -> ArrayLike:
         """Φ_Π on observations: ``obs * k(c)``."""

@@ -18,15 +18,15 @@ DT = 0.05  # s
 
 
 def pendulum_step(
-    theta: np.ndarray,
-    theta_dot: np.ndarray,
-    torque: np.ndarray,
+    theta: np.ndarray | float,
+    theta_dot: np.ndarray | float,
+    torque: np.ndarray | float,
     m: np.ndarray | float,
     l: np.ndarray | float,
     g: np.ndarray | float,
     dt: float = DT,
     max_speed: float | None = MAX_SPEED,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[Any, Any]:
     """One step of Gymnasium's pendulum (semi-implicit Euler), vectorised over any shape.
 
     ``theta_ddot = 3 g / (2 l) sin(theta) + 3 / (m l^2) u`` with theta = 0 upright.
@@ -59,7 +59,7 @@ class ContextualPendulumEnv(ContextualEnv):
     :param render_mode: unused (no rendering); accepted for Gymnasium compatibility.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {
+    metadata: dict[str, Any] = {  # Gymnasium declares it an instance attribute
         "render_modes": [],
         "render_fps": int(1 / DT),
         "units": {
