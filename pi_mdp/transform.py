@@ -274,15 +274,28 @@ def _power_law_numpy(vec: np.ndarray, exponents: np.ndarray) -> np.ndarray:
             np.power(vec[None, :], exponents, where=exponents != 0, out=np.ones_like(exponents)),
             axis=-1,
         )
-    if (vec > 0).all():
-        return np.exp(np.log(vec) @ exponents.T)
-    powered = np.power(
-        vec[..., None, :],
-        exponents,
-        where=exponents != 0,
-        out=np.ones(vec.shape[:-1] + exponents.shape),
-    )
-    return np.prod(powered, axis=-1)
+    # a context per row: only entries with a non-trivial group, and only the context columns
+    # they use, cost logs and exps (the pendulum needs one exp per row, not three)
+    rows = np.flatnonzero((exponents != 0).any(axis=1))
+    cols = np.flatnonzero((exponents != 0).any(axis=0))
+    out = np.ones((*vec.shape[:-1], exponents.shape[0]))
+    if rows.size == 0:
+        return out
+    if (vec[..., cols] > 0).all():
+        # log once per used context column, then one exp per entry (no small-matrix matmul)
+        logs = {j: np.log(vec[..., j]) for j in cols}
+        for r in rows:
+            acc = sum(float(exponents[r, j]) * logs[j] for j in cols if exponents[r, j] != 0)
+            out[..., r] = np.exp(acc)
+        return out
+    # non-positive values with integer powers (validated): plain powers
+    for r in rows:
+        acc = np.ones(vec.shape[:-1])
+        for j in cols:
+            if exponents[r, j] != 0:
+                acc = acc * np.power(vec[..., j], exponents[r, j])
+        out[..., r] = acc
+    return out
 
 
 def _power_law_torch(vec: torch.Tensor, exponents: torch.Tensor) -> torch.Tensor:

@@ -121,3 +121,11 @@ def test_spec_round_trip_and_bad_dicts():
         UnitSpec.from_dict({"observation": {}, "action": {}})
     with pytest.raises(ValueError, match=r"unknown \['contxt'\]"):
         UnitSpec.from_dict({"observation": {}, "action": {}, "context": {}, "contxt": {}})
+
+
+def test_non_positive_context_allowed_under_positive_integer_powers():
+    """Only negative or fractional powers need positive values; x·L² with L < 0 is defined."""
+    t = PiTransform(UnitSpec(observation={"k": "1/m^2"}, action={"u": "1"}, context={"L": "m"}))
+    ctx = np.array([[2.0], [-2.0], [0.0]])
+    np.testing.assert_allclose(t.observation_scale(ctx), [[4.0], [4.0], [0.0]])
+    np.testing.assert_allclose(t.observation_scale({"L": -3.0}), [9.0])

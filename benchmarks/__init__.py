@@ -1,0 +1,1 @@
+"""Benchmarks and the experiment CLI of the Π-MDP toolkit."""
