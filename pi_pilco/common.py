@@ -1,0 +1,141 @@
+"""Glue between PILCO and the env: units, the Π transform and the saturating cost."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium import spaces
+from stable_baselines3.common.vec_env import VecEnv
+
+from pi_mdp import PiMDPWrapper, PiTransform
+from pi_pilco.moment_matching import saturating_cost
+
+__all__ = ["EnvCost", "check_spaces", "env_cost", "pi_units_of"]
+
+DTYPE = torch.float64
+
+
+def check_spaces(observation_space: Any, action_space: Any) -> None:
+    """Refuse spaces PILCO cannot handle, with a message that says why.
+
+    :raises TypeError: for non-Box spaces, image or multi-dimensional observations.
+    :raises ValueError: for unbounded action boxes.
+    """
+    if not isinstance(action_space, spaces.Box):
+        raise TypeError(
+            f"PiPILCO needs a continuous Box action space, got {action_space}: PILCO propagates "
+            "Gaussian distributions through the actions"
+        )
+    if len(action_space.shape) != 1:
+        raise TypeError(f"PiPILCO needs a 1-D action Box, got shape {action_space.shape}")
+    if not (np.isfinite(action_space.low).all() and np.isfinite(action_space.high).all()):
+        raise ValueError(
+            f"PiPILCO needs a bounded action Box (the policy squashes with a sine to the "
+            f"actuator limits), got low={action_space.low}, high={action_space.high}"
+        )
+    if not isinstance(observation_space, spaces.Box):
+        raise TypeError(f"PiPILCO needs a Box observation space, got {observation_space}")
+    if len(observation_space.shape) != 1:
+        raise TypeError(
+            f"PiPILCO needs a low-dimensional vector state, got observations of shape "
+            f"{observation_space.shape} (images are not supported: GP dynamics on pixels)"
+        )
+
+
+def pi_units_of(env: Any) -> dict[str, Any] | None:
+    """The Π units (plain data) of an env wrapped in :class:`~pi_mdp.PiMDPWrapper`, else None.
+
+    :param env: a Gymnasium env (possibly wrapped) or a VecEnv holding one env.
+    """
+    if isinstance(env, VecEnv):
+        if not env.env_is_wrapped(PiMDPWrapper)[0]:
+            return None
+        return env.get_attr("transform")[0].spec.to_dict()
+    while isinstance(env, gym.Wrapper):
+        if isinstance(env, PiMDPWrapper):
+            return env.transform.spec.to_dict()
+        env = env.env
+    return None
+
+
+@dataclass
+class EnvCost:
+    """The saturating cost of the env, evaluated in natural units.
+
+    :param target: target natural observation ``o*``.
+    :param weight: weight matrix ``W`` (natural units).
+    :param to_natural: per-dimension factor ``1/k(c)`` mapping model-unit observations to
+        natural ones (ones on a natural env).
+    :param transform: the Π transform of a :class:`~pi_mdp.PiMDPWrapper` env, else None.
+    :param context: the training context seen by the transform, else None.
+    """
+
+    target: torch.Tensor
+    weight: torch.Tensor
+    to_natural: torch.Tensor
+    transform: PiTransform | None = None
+    context: dict[str, float] | None = None
+
+    def expected_cost(self, m: torch.Tensor, S: torch.Tensor) -> torch.Tensor:
+        """``E[1 - reward]`` for a Gaussian state ``N(m, S)`` in model units.
+
+        On a Π env the Gaussian is first mapped by Φ_Π⁻¹, which is exact: the map is diagonal
+        linear, so the natural mean is ``m / k`` and the covariance ``S / (k kᵀ)``.
+        """
+        k_inv = self.to_natural
+        return saturating_cost(m * k_inv, S * torch.outer(k_inv, k_inv), self.target, self.weight)
+
+    def reward(self, obs_model_units: np.ndarray) -> np.ndarray:
+        """Per-step reward of observations given in model units (batched)."""
+        natural = np.asarray(obs_model_units, dtype=np.float64) * self.to_natural.numpy()
+        delta = natural - self.target.numpy()
+        quad = np.einsum("...i,ij,...j->...", delta, self.weight.numpy(), delta)
+        return np.exp(-0.5 * quad)
+
+
+def env_cost(
+    env: VecEnv, obs_dim: int, target: Any | None = None, weight: Any | None = None
+) -> EnvCost:
+    """Read the cost (o*, W) and, on a Π env, the transform from a (vectorised) env.
+
+    :param env: a VecEnv with one env.
+    :param obs_dim: observation length the model sees.
+    :param target: override for ``o*`` (natural units), else ``env.unwrapped.reward_target``.
+    :param weight: override for ``W``, else ``env.unwrapped.reward_weight``.
+    :raises ValueError: when the env exposes no cost and none is given, or shapes mismatch.
+    """
+    is_pi = bool(env.env_is_wrapped(PiMDPWrapper)[0])
+    transform: PiTransform | None = None
+    context: dict[str, float] | None = None
+    to_natural = torch.ones(obs_dim, dtype=DTYPE)
+    if is_pi:
+        transform = env.get_attr("transform")[0]
+        context = dict(env.get_attr("context")[0])
+        if env.get_attr("context_groups_in_observation")[0]:
+            raise ValueError(
+                "PiPILCO cannot use PiMDPWrapper(context_groups_in_observation=True): the "
+                "context groups are constant at training time, a degenerate GP input"
+            )
+        k = np.asarray(transform.observation_scale(context), dtype=np.float64)
+        to_natural = torch.as_tensor(1.0 / k, dtype=DTYPE)
+    if target is None or weight is None:
+        inner = env.get_attr("unwrapped")[0]
+        if not (hasattr(inner, "reward_target") and hasattr(inner, "reward_weight")):
+            raise ValueError(
+                f"{type(inner).__name__} exposes no reward_target/reward_weight: pass "
+                "PiPILCO(..., cost_target=..., cost_weight=...) in natural units"
+            )
+        target = inner.reward_target if target is None else target
+        weight = inner.reward_weight if weight is None else weight
+    target_t = torch.as_tensor(np.asarray(target, dtype=np.float64))
+    weight_t = torch.as_tensor(np.asarray(weight, dtype=np.float64))
+    if target_t.shape != (obs_dim,) or weight_t.shape != (obs_dim, obs_dim):
+        raise ValueError(
+            f"cost_target must have shape ({obs_dim},) and cost_weight ({obs_dim}, {obs_dim}); "
+            f"got {tuple(target_t.shape)} and {tuple(weight_t.shape)}"
+        )
+    return EnvCost(target_t, weight_t, to_natural, transform, context)

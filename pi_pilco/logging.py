@@ -1,0 +1,118 @@
+"""Per-iteration logging of PiPILCO through SB3's logger (stdout, CSV, TensorBoard)."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+
+if TYPE_CHECKING:
+    from pi_pilco.pilco import PiPILCO
+
+__all__ = ["log_iteration", "prediction_figure"]
+
+
+def prediction_figure(
+    means: torch.Tensor, covs: torch.Tensor, real: np.ndarray, names: list[str]
+) -> Any:
+    """Predicted state distribution (mean ± 2 std) against the real trajectory, per dimension.
+
+    :param means: predicted means ``(H+1, D)``.
+    :param covs: predicted covariances ``(H+1, D, D)``.
+    :param real: observed trajectory ``(T, D)`` in the same units.
+    :param names: one label per dimension.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    m = means.detach().numpy()
+    sd = np.sqrt(np.clip(np.diagonal(covs.detach().numpy(), axis1=1, axis2=2), 0, None))
+    dims = m.shape[1]
+    fig, axes = plt.subplots(1, dims, figsize=(3.2 * dims, 2.6), squeeze=False)
+    t = np.arange(len(m))
+    for d, ax in enumerate(axes[0]):
+        ax.fill_between(t, m[:, d] - 2 * sd[:, d], m[:, d] + 2 * sd[:, d], alpha=0.3, label="±2σ")
+        ax.plot(t, m[:, d], label="predicted")
+        ax.plot(np.arange(len(real)), real[:, d], "k.", ms=3, label="real")
+        ax.set_title(names[d], fontsize=9)
+        ax.set_xlabel("model step")
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def _loss_figure(losses: list[float]) -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(4, 2.6))
+    ax.plot(losses)
+    ax.set_xlabel("objective evaluation")
+    ax.set_ylabel("predicted cost")
+    fig.tight_layout()
+    return fig
+
+
+def log_iteration(
+    model: PiPILCO, iteration: int, stats: dict[str, float], info: dict[str, Any]
+) -> dict[str, float]:
+    """Record one PILCO iteration; returns the scalars (also kept in ``model.history``)."""
+    from stable_baselines3.common.logger import Figure, TensorBoardOutputFormat
+
+    logger = model.logger
+    # figures cost ~50 ms each and only TensorBoard shows them
+    plots = any(isinstance(f, TensorBoardOutputFormat) for f in logger.output_formats)
+    record: dict[str, float] = {
+        "iteration": float(iteration),
+        "episodes": float(model.n_episodes),
+        "timesteps": float(model.num_timesteps),
+        "real_return": stats["model_step_return"],
+        "env_return": stats["env_return"],
+        "n_data": float(len(model.inputs)),
+    }
+    logger.record("pilco/iteration", iteration)
+    logger.record("pilco/episodes", model.n_episodes)
+    logger.record("pilco/n_data", len(model.inputs))
+    logger.record("pilco/real_return", stats["model_step_return"])
+    logger.record("rollout/episode_return", stats["env_return"])
+    if "gp" in info:
+        report = info["gp"]
+        for a in range(report.lengthscales.shape[0]):
+            for d in range(report.lengthscales.shape[1]):
+                logger.record(f"gp/out{a}/lengthscale{d}", float(report.lengthscales[a, d]))
+            logger.record(f"gp/out{a}/signal_variance", float(report.signal_variance[a]))
+            logger.record(f"gp/out{a}/noise_variance", float(report.noise_variance[a]))
+            logger.record(f"gp/out{a}/mll_per_point", float(report.mll_per_point[a]))
+        logger.record("gp/fit_seconds", report.seconds)
+        logger.record("gp/sparse", int(report.sparse))
+        record["gp_seconds"] = report.seconds
+    if "opt" in info:
+        opt = info["opt"]
+        predicted_return = model.horizon - opt["best_loss"]
+        logger.record("pilco/predicted_return", predicted_return)
+        logger.record("pilco/policy_loss", opt["best_loss"])
+        logger.record("pilco/policy_evaluations", len(opt["losses"]))
+        logger.record("pilco/nonfinite_objective", opt["nonfinite"])
+        logger.record("time/policy_opt_seconds", opt["seconds"])
+        if opt["losses"] and plots:
+            logger.record(
+                "pilco/policy_loss_curve",
+                Figure(_loss_figure(opt["losses"]), close=True),
+                exclude=("stdout", "log", "json", "csv"),
+            )
+        record["predicted_return"] = predicted_return
+        record["policy_seconds"] = opt["seconds"]
+    if "prediction" in info and plots:
+        means, covs, _ = info["prediction"]
+        names = [f"obs[{i}]" for i in range(means.shape[1])]
+        logger.record(
+            "pilco/predicted_state",
+            Figure(prediction_figure(means, covs, model._last_trajectory, names), close=True),
+            exclude=("stdout", "log", "json", "csv"),
+        )
+    return record

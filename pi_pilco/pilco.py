@@ -1,0 +1,465 @@
+"""``PiPILCO``: PILCO on Stable-Baselines3's ``BaseAlgorithm`` API.
+
+On a :class:`~pi_mdp.PiMDPWrapper` env the GP dynamics and the policy live in Π units and the
+cost is evaluated in natural units through Φ_Π⁻¹ (Π-PILCO); on a natural env it is plain PILCO
+(Deisenroth & Rasmussen, 2011), the paper's baseline.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, ClassVar, TypeVar
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
+from stable_baselines3.common.utils import set_random_seed
+from stable_baselines3.common.vec_env import VecEnv
+
+from pi_pilco.common import EnvCost, check_spaces, env_cost
+from pi_pilco.gp_model import GPDynamicsModel, MomentParams
+from pi_pilco.logging import log_iteration
+from pi_pilco.moment_matching import GPMomentParams, gp_moment_match, rollout
+from pi_pilco.policies import LinearPolicy, PILCOPolicy, RBFPolicy
+
+__all__ = ["PiPILCO"]
+
+DTYPE = torch.float64
+SelfPiPILCO = TypeVar("SelfPiPILCO", bound="PiPILCO")
+
+
+class _NonFiniteObjectiveError(Exception):
+    """Raised inside the policy optimiser's closure to leave L-BFGS on a NaN/inf objective."""
+
+
+class PiPILCO(BaseAlgorithm):
+    """PILCO: probabilistic inference for learning control, with GPyTorch dynamics.
+
+    The loop of ``learn``: ``n_random_episodes`` episodes with random actions, then per
+    iteration: fit the GP on all data, optimise the policy on the predicted return over
+    ``horizon`` model steps with analytic moment matching, run one real episode with the policy
+    and add it to the data. ``total_timesteps`` counts real env steps.
+
+    :param policy: ``"RBFPolicy"``, ``"LinearPolicy"`` or a :class:`PILCOPolicy` subclass.
+    :param env: the env (natural, or wrapped in :class:`~pi_mdp.PiMDPWrapper` for Π-PILCO), its
+        id, or a VecEnv holding one env.
+    :param horizon: prediction horizon H in model steps.
+    :param action_repeat: env steps per model step (the action is held; PILCO's control
+        interval is ``action_repeat * env dt``).
+    :param episode_steps: env steps per real training episode (default ``horizon *
+        action_repeat``).
+    :param n_random_episodes: episodes with uniformly random actions before the first fit.
+    :param policy_iterations: L-BFGS iterations of each policy optimisation.
+    :param gp_iterations: L-BFGS iterations of each GP hyperparameter fit.
+    :param sparse_threshold: above this many data points the GP uses inducing points.
+    :param num_inducing: number of inducing points of the sparse GP.
+    :param cost_target: target natural observation of the saturating cost (default: the env's
+        ``reward_target``).
+    :param cost_weight: its weight matrix W (default: the env's ``reward_weight``).
+    :param initial_state_samples: resets sampled to estimate the initial state distribution.
+    :param checkpoint: recompute rollout steps in the backward pass (memory O(one step)).
+    :param policy_kwargs: keyword arguments of the policy (e.g. ``n_basis``).
+    :param tensorboard_log: TensorBoard log folder, or None.
+    :param verbose: 0 silent, 1 one table per iteration, 2 debug.
+    :param seed: seed of numpy, torch, the env and the policy initialisation.
+    :param device: only ``"cpu"`` (GP linear algebra in float64).
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "RBFPolicy": RBFPolicy,
+        "LinearPolicy": LinearPolicy,
+    }
+    policy: PILCOPolicy
+
+    def __init__(
+        self,
+        policy: str | type[PILCOPolicy],
+        env: GymEnv | str | None,
+        horizon: int = 40,
+        action_repeat: int = 1,
+        episode_steps: int | None = None,
+        n_random_episodes: int = 1,
+        policy_iterations: int = 100,
+        gp_iterations: int = 100,
+        sparse_threshold: int = 1000,
+        num_inducing: int = 300,
+        cost_target: Any | None = None,
+        cost_weight: Any | None = None,
+        initial_state_samples: int = 200,
+        checkpoint: bool = True,
+        policy_kwargs: dict[str, Any] | None = None,
+        tensorboard_log: str | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: str = "cpu",
+        _init_setup_model: bool = True,
+    ) -> None:
+        for name, value in (
+            ("horizon", horizon),
+            ("action_repeat", action_repeat),
+            ("policy_iterations", policy_iterations),
+            ("gp_iterations", gp_iterations),
+            ("initial_state_samples", initial_state_samples),
+        ):
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if n_random_episodes < 1:
+            raise ValueError(
+                f"n_random_episodes must be >= 1 (the GP needs data), got {n_random_episodes}"
+            )
+        if episode_steps is not None and (
+            episode_steps < action_repeat or episode_steps % action_repeat
+        ):
+            raise ValueError(
+                f"episode_steps must be a positive multiple of action_repeat={action_repeat}, "
+                f"got {episode_steps}"
+            )
+        if str(device) != "cpu":
+            raise ValueError(f"PiPILCO runs on the CPU in float64, got device={device!r}")
+        if isinstance(env, str):
+            env = gym.make(env)
+        if env is not None:
+            check_spaces(env.observation_space, env.action_space)
+        super().__init__(
+            policy=policy,
+            env=env,
+            learning_rate=1.0,  # L-BFGS step; the line search scales it
+            policy_kwargs=policy_kwargs,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            support_multi_env=False,
+            seed=seed,
+            supported_action_spaces=(gym.spaces.Box,),
+        )
+        self.horizon = horizon
+        self.action_repeat = action_repeat
+        self.episode_steps = episode_steps
+        self.n_random_episodes = n_random_episodes
+        self.policy_iterations = policy_iterations
+        self.gp_iterations = gp_iterations
+        self.sparse_threshold = sparse_threshold
+        self.num_inducing = num_inducing
+        self.cost_target = None if cost_target is None else np.asarray(cost_target, dtype=float)
+        self.cost_weight = None if cost_weight is None else np.asarray(cost_weight, dtype=float)
+        self.initial_state_samples = initial_state_samples
+        self.checkpoint = checkpoint
+        # training data at the model's control interval, in model units
+        self.inputs = np.zeros((0, 0))
+        self.targets = np.zeros((0, 0))
+        self.n_episodes = 0
+        self.init_mean: torch.Tensor | None = None
+        self.init_cov: torch.Tensor | None = None
+        self.cost: EnvCost | None = None
+        self.history: list[dict[str, float]] = []
+        self._policy_initialised = False
+        if _init_setup_model:
+            self._setup_model()
+
+    # ------------------------------------------------------------------ setup
+
+    @property
+    def control_steps(self) -> int:
+        """Env steps of one real training episode."""
+        return self.episode_steps or self.horizon * self.action_repeat
+
+    def _setup_model(self) -> None:
+        self.set_random_seed(self.seed)
+        assert self.observation_space is not None and self.action_space is not None
+        check_spaces(self.observation_space, self.action_space)
+        self.policy = self.policy_class(  # type: ignore[assignment]
+            self.observation_space, self.action_space, **self.policy_kwargs
+        )
+        obs_dim = self.policy.obs_dim
+        act_dim = self.policy.action_dim
+        self.dynamics = GPDynamicsModel(
+            obs_dim + act_dim,
+            obs_dim,
+            sparse_threshold=self.sparse_threshold,
+            num_inducing=self.num_inducing,
+            seed=0 if self.seed is None else self.seed,
+        )
+        self.inputs = np.zeros((0, obs_dim + act_dim))
+        self.targets = np.zeros((0, obs_dim))
+        seed = 0 if self.seed is None else self.seed
+        self._np_rng = np.random.default_rng(seed)
+        self._torch_gen = torch.Generator().manual_seed(seed)
+        if self.env is not None:
+            self.cost = env_cost(self.env, obs_dim, self.cost_target, self.cost_weight)
+
+    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
+        """Attach a new env (same spaces); its cost and Π transform are re-read, and again at
+        the start of each :meth:`learn` (after the env's reset, which re-reads its context)."""
+        check_spaces(env.observation_space, env.action_space)
+        super().set_env(env, force_reset=force_reset)
+        assert self.env is not None
+        self.cost = env_cost(self.env, self.policy.obs_dim, self.cost_target, self.cost_weight)
+
+    def set_random_seed(self, seed: int | None = None) -> None:
+        """Seed numpy, torch, the env and the action space (SB3 semantics)."""
+        if seed is None:
+            return
+        set_random_seed(seed, using_cuda=False)
+        self.action_space.seed(seed)
+        if self.env is not None:
+            self.env.seed(seed)
+
+    # ------------------------------------------------------------------ data collection
+
+    def _estimate_initial_state(self, env: VecEnv) -> None:
+        # PILCO needs the initial state distribution; sample resets rather than trust a few
+        # episode starts (their empirical covariance would be rank-deficient)
+        samples = np.stack([env.reset()[0] for _ in range(self.initial_state_samples)])
+        mean = torch.as_tensor(samples.mean(0), dtype=DTYPE)
+        cov = torch.as_tensor(np.cov(samples.T).reshape(len(mean), len(mean)), dtype=DTYPE)
+        self.init_mean = mean
+        self.init_cov = cov + 1e-8 * torch.eye(len(mean), dtype=DTYPE)
+
+    def _run_episode(
+        self, callback: BaseCallback, act: Callable[[np.ndarray], np.ndarray]
+    ) -> tuple[dict[str, float], bool]:
+        """One real episode; adds its transitions to the data. Returns stats, keep-going flag."""
+        env = self.env
+        assert env is not None
+        obs = env.reset()[0]
+        model_obs, actions = [obs], []
+        env_return, keep_going, steps = 0.0, True, 0
+        model_rewards = []
+        done = False
+        while steps < self.control_steps and keep_going and not done:
+            action = np.asarray(act(obs), dtype=np.float32).reshape(self.action_space.shape)
+            completed = True
+            for k in range(self.action_repeat):
+                next_obs, reward, dones, infos = env.step(action[None])
+                steps += 1
+                self.num_timesteps += 1
+                env_return += float(reward[0])
+                done = bool(dones[0])
+                if done:  # the VecEnv has already reset: take the real last observation
+                    next_obs = infos[0]["terminal_observation"][None]
+                callback.update_locals(locals())
+                keep_going = callback.on_step()
+                if done or not keep_going:
+                    # a partial model step does not fit the held-action model: drop it
+                    completed = k == self.action_repeat - 1
+                    break
+            if not completed:
+                break
+            obs = next_obs[0]
+            model_obs.append(obs)
+            actions.append(action)
+            model_rewards.append(float(reward[0]))
+        if actions:
+            states = np.asarray(model_obs, dtype=np.float64)
+            acts = np.asarray(actions, dtype=np.float64)
+            self.inputs = np.concatenate([self.inputs, np.hstack([states[:-1], acts])])
+            self.targets = np.concatenate([self.targets, states[1:] - states[:-1]])
+        self.n_episodes += 1
+        self._last_trajectory = np.asarray(model_obs, dtype=np.float64)
+        stats = {
+            "env_return": env_return,
+            "model_step_return": float(sum(model_rewards)),
+            "env_steps": float(steps),
+        }
+        return stats, keep_going
+
+    def _random_action(self, _obs: np.ndarray) -> np.ndarray:
+        low, high = self.action_space.low, self.action_space.high
+        return self._np_rng.uniform(low, high)
+
+    def _policy_action(self, obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return self.policy(torch.as_tensor(obs, dtype=DTYPE)).numpy()
+
+    # ------------------------------------------------------------------ model and policy
+
+    def _dynamics_moments(self, params: MomentParams) -> Callable[..., Any]:
+        gp = GPMomentParams(
+            params.X, params.beta, params.iK, params.lengthscales, params.signal_variance
+        )
+        return lambda m, S: gp_moment_match(gp, m, S)
+
+    def predict_trajectory(
+        self, horizon: int | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Moment-matched prediction from the initial state distribution (model units).
+
+        :param horizon: model steps (default: the training horizon).
+        :return: means ``(H+1, D)``, covariances ``(H+1, D, D)``, expected costs ``(H,)``.
+        """
+        if self.init_mean is None or self.init_cov is None or self.cost is None:
+            raise RuntimeError("call learn() first: the model has no data or no env")
+        dynamics = self._dynamics_moments(self.dynamics.moment_params())
+        means, covs, costs = rollout(
+            self.init_mean,
+            self.init_cov,
+            self.policy.moment_match,
+            dynamics,
+            horizon or self.horizon,
+            cost=self.cost.expected_cost,
+            checkpoint=self.checkpoint and torch.is_grad_enabled(),
+        )
+        assert costs is not None
+        return means, covs, costs
+
+    def _initialise_policy(self) -> None:
+        # relative to the data's spread, so that natural and Π units start alike
+        states = torch.as_tensor(self.inputs[:, : self.policy.obs_dim], dtype=DTYPE)
+        std = states.std(0)
+        std = std.clamp_min(1e-2 * float(std.max()) + 1e-12)
+        self.policy.initialise(states.mean(0), std, self._torch_gen)
+        self._policy_initialised = True
+
+    def _optimise_policy(self) -> dict[str, Any]:
+        """L-BFGS on the predicted return; a NaN/inf objective restores the best parameters."""
+        params = list(self.policy.parameters())
+        losses: list[float] = []
+        best = (math.inf, [p.detach().clone() for p in params])
+        nonfinite = 0
+        start = time.perf_counter()
+
+        def closure() -> torch.Tensor:
+            nonlocal best
+            optimizer.zero_grad()
+            loss = self.predict_trajectory()[2].sum()
+            value = float(loss.detach())
+            if not math.isfinite(value):
+                raise _NonFiniteObjectiveError(value)
+            loss.backward()
+            if not all(torch.isfinite(p.grad).all() for p in params if p.grad is not None):
+                raise _NonFiniteObjectiveError("gradient")
+            losses.append(value)
+            if value < best[0]:
+                best = (value, [p.detach().clone() for p in params])
+            return loss
+
+        remaining = self.policy_iterations
+        while remaining > 0:
+            optimizer = torch.optim.LBFGS(
+                params, lr=1.0, max_iter=remaining, line_search_fn="strong_wolfe"
+            )
+            try:
+                optimizer.step(closure)
+                remaining = 0
+            except _NonFiniteObjectiveError as why:
+                nonfinite += 1
+                self.logger.log(f"PiPILCO: non-finite policy objective ({why}); kept the best")
+                # restart from the best point with a fresh curvature estimate, a few times
+                remaining = 0 if nonfinite >= 3 else remaining // 2
+            with torch.no_grad():
+                for p, b in zip(params, best[1], strict=True):
+                    p.copy_(b)
+        return {
+            "losses": losses,
+            "seconds": time.perf_counter() - start,
+            "nonfinite": nonfinite,
+            "best_loss": best[0],
+        }
+
+    # ------------------------------------------------------------------ learn
+
+    def learn(
+        self: SelfPiPILCO,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1,
+        tb_log_name: str = "PiPILCO",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfPiPILCO:
+        """Run the PILCO loop until ``total_timesteps`` real env steps.
+
+        :param total_timesteps: real env steps to collect (random episodes included).
+        :param callback: SB3 callback(s); ``on_step`` runs after every real env step.
+        :param log_interval: dump the logs every ``log_interval`` PILCO iterations.
+        :param tb_log_name: name of the TensorBoard run.
+        :param reset_num_timesteps: start the step count (and run folder) anew.
+        :param progress_bar: show a progress bar over env steps (tqdm + rich).
+        :return: the trained model.
+        """
+        total_timesteps, callback = self._setup_learn(
+            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+        )
+        callback.on_training_start(locals(), globals())
+        assert self.env is not None
+        # the env was reset: its context (and so Φ_Π⁻¹ for the cost) is the training context
+        self.cost = env_cost(self.env, self.policy.obs_dim, self.cost_target, self.cost_weight)
+        if self.init_mean is None:
+            self._estimate_initial_state(self.env)
+        keep_going = True
+        while keep_going and self.num_timesteps < total_timesteps:
+            callback.on_rollout_start()
+            info: dict[str, Any] = {}
+            if self.n_episodes < self.n_random_episodes:
+                stats, keep_going = self._run_episode(callback, self._random_action)
+            else:
+                info["gp"] = self.dynamics.fit(
+                    self.inputs, self.targets, iterations=self.gp_iterations
+                )
+                if not self._policy_initialised:
+                    self._initialise_policy()
+                info["opt"] = self._optimise_policy()
+                with torch.no_grad():
+                    info["prediction"] = self.predict_trajectory()
+                stats, keep_going = self._run_episode(callback, self._policy_action)
+            callback.on_rollout_end()
+            record = log_iteration(self, self.n_episodes, stats, info)
+            self.history.append(record)
+            if log_interval and self.n_episodes % log_interval == 0:
+                self.logger.dump(step=self.num_timesteps)
+        callback.on_training_end()
+        return self
+
+    def predict(  # type: ignore[override]
+        self,
+        observation: np.ndarray,
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """Action of the (deterministic) policy; same contract as SB3's ``predict``."""
+        return self.policy.predict(observation, state, episode_start, deterministic)
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        return ["policy"], []
+
+    # ------------------------------------------------------------------ save / load
+
+    def save(  # type: ignore[override]
+        self,
+        path: str | Path,
+        exclude: Any = None,
+        include: Any = None,
+    ) -> None:
+        """Write settings (JSON) and tensors (safetensors) to a zip; nothing is pickled."""
+        from pi_pilco.serialization import save_model
+
+        save_model(self, path)
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfPiPILCO],
+        path: str | Path,
+        env: GymEnv | None = None,
+        device: str = "cpu",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfPiPILCO:
+        """Load a model saved by :meth:`save` without unpickling anything.
+
+        :param path: the zip file.
+        :param env: env to attach; refused if its units or spaces differ from the saved ones.
+        :param kwargs: settings to override (e.g. ``policy_iterations``).
+        """
+        from pi_pilco.serialization import load_model
+
+        return load_model(cls, path, env=env, **kwargs)

@@ -1,0 +1,161 @@
+"""PILCO policies: deterministic state feedback ``u = mid + half * sin(ũ(x))``.
+
+``ũ`` is an RBF network (a deterministic GP, PILCO's ``conGaussd``) or a linear map; the sine
+squashing keeps actions inside the action box and has exact Gaussian moments (``gSin``).
+Policies work in whatever units the env's observations are in: Π units on a
+:class:`~pi_mdp.PiMDPWrapper`, natural units otherwise.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from torch import nn
+
+from pi_pilco.moment_matching import GPMomentParams, gp_moment_match, sin_moment_match
+
+__all__ = ["LinearPolicy", "PILCOPolicy", "RBFPolicy"]
+
+DTYPE = torch.float64
+
+
+class PILCOPolicy(BasePolicy):
+    """Base class of PILCO's deterministic, sine-squashed policies.
+
+    :param observation_space: a 1-D Box.
+    :param action_space: a bounded 1-D Box.
+    """
+
+    def __init__(self, observation_space: spaces.Box, action_space: spaces.Box) -> None:
+        super().__init__(observation_space, action_space, squash_output=False)
+        low = torch.as_tensor(action_space.low, dtype=DTYPE)
+        high = torch.as_tensor(action_space.high, dtype=DTYPE)
+        self.register_buffer("action_mid", (high + low) / 2)
+        self.register_buffer("action_half", (high - low) / 2)
+        self.obs_dim = int(np.prod(observation_space.shape))
+        self.action_dim = int(np.prod(action_space.shape))
+
+    # -- what subclasses define
+    def pre_squash(self, obs: torch.Tensor) -> torch.Tensor:
+        """The unsquashed action ``ũ(x)`` of a batch of observations ``(..., D)``."""
+        raise NotImplementedError
+
+    def pre_squash_moments(
+        self, m: torch.Tensor, S: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Moments ``(M, V, S⁻¹Cov[x, ũ])`` of ``ũ(x)`` for ``x ~ N(m, S)``."""
+        raise NotImplementedError
+
+    def initialise(self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator) -> None:
+        """(Re)draw the parameters for data of the given per-dimension mean and std."""
+        raise NotImplementedError
+
+    # -- shared
+    def forward(self, obs: torch.Tensor, deterministic: bool = True) -> torch.Tensor:
+        """Actions for a batch of observations (the policy is deterministic)."""
+        return self.action_mid + self.action_half * torch.sin(self.pre_squash(obs.to(DTYPE)))
+
+    def _predict(self, observation: Any, deterministic: bool = True) -> torch.Tensor:
+        return self.forward(torch.as_tensor(observation), deterministic)
+
+    def moment_match(
+        self, m: torch.Tensor, S: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Moments ``(M_u, S_u, S⁻¹Cov[x, u])`` of the squashed action for ``x ~ N(m, S)``.
+
+        The cross term is chained as in PILCO's ``conCat``: ``C_xu = C_xũ @ C_ũu``.
+        """
+        Mt, St, Ct = self.pre_squash_moments(m, S)
+        Mu, Su, Cs = sin_moment_match(self.action_half, Mt, St)
+        return self.action_mid + Mu, Su, Ct @ Cs
+
+
+class RBFPolicy(PILCOPolicy):
+    """Radial-basis-function network ``ũ_f(x) = Σ_i w_fi exp(-½ (x - c_i)ᵀ Λ_f⁻¹ (x - c_i))``.
+
+    :param observation_space: a 1-D Box.
+    :param action_space: a bounded 1-D Box.
+    :param n_basis: number of basis functions (PILCO: 20 for the pendulum, 10 for the cart-pole
+        in MATLAB; 30 is a common choice with Gymnasium's pendulum).
+    """
+
+    def __init__(
+        self, observation_space: spaces.Box, action_space: spaces.Box, n_basis: int = 30
+    ) -> None:
+        super().__init__(observation_space, action_space)
+        if n_basis < 1:
+            raise ValueError(f"n_basis must be >= 1, got {n_basis}")
+        self.n_basis = n_basis
+        D, F = self.obs_dim, self.action_dim
+        self.centers = nn.Parameter(torch.zeros(n_basis, D, dtype=DTYPE))
+        self.weights = nn.Parameter(torch.zeros(F, n_basis, dtype=DTYPE))
+        self.log_lengthscales = nn.Parameter(torch.zeros(F, D, dtype=DTYPE))
+
+    def _params(self) -> GPMomentParams:
+        F = self.action_dim
+        return GPMomentParams(
+            X=self.centers,
+            beta=self.weights,
+            iK=None,
+            lengthscales=self.log_lengthscales.exp(),
+            signal_variance=torch.ones(F, dtype=DTYPE),
+        )
+
+    def pre_squash(self, obs: torch.Tensor) -> torch.Tensor:
+        diff = obs.unsqueeze(-2).unsqueeze(-2) - self.centers  # (..., 1, N, D)
+        scaled = diff / self.log_lengthscales.exp().unsqueeze(-2)  # (..., F, N, D)
+        phi = torch.exp(-0.5 * (scaled**2).sum(-1))  # (..., F, N)
+        return (phi * self.weights).sum(-1)
+
+    def pre_squash_moments(
+        self, m: torch.Tensor, S: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        return gp_moment_match(self._params(), m, S)
+
+    def initialise(self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator) -> None:
+        """Centres drawn around the data, lengthscales of the data's spread, small weights.
+
+        Everything is expressed relative to the data's mean and std, so PILCO on natural
+        observations and Π-PILCO on Π observations start from equivalent policies.
+        """
+        D, F, N = self.obs_dim, self.action_dim, self.n_basis
+        with torch.no_grad():
+            noise = torch.randn(N, D, generator=generator, dtype=DTYPE)
+            self.centers.copy_(mean + std * noise)
+            self.log_lengthscales.copy_(torch.log(std).expand(F, D))
+            self.weights.copy_(0.1 * torch.randn(F, N, generator=generator, dtype=DTYPE))
+
+
+class LinearPolicy(PILCOPolicy):
+    """Linear state feedback ``ũ = A x + b`` (PILCO's ``conlin``), sine-squashed.
+
+    :param observation_space: a 1-D Box.
+    :param action_space: a bounded 1-D Box.
+    """
+
+    def __init__(self, observation_space: spaces.Box, action_space: spaces.Box) -> None:
+        super().__init__(observation_space, action_space)
+        self.A = nn.Parameter(torch.zeros(self.action_dim, self.obs_dim, dtype=DTYPE))
+        self.b = nn.Parameter(torch.zeros(self.action_dim, dtype=DTYPE))
+
+    def pre_squash(self, obs: torch.Tensor) -> torch.Tensor:
+        return obs @ self.A.T + self.b
+
+    def pre_squash_moments(
+        self, m: torch.Tensor, S: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        # exact for a linear map: Cov[x, ũ] = S Aᵀ, so S⁻¹Cov[x, ũ] = Aᵀ
+        return self.A @ m + self.b, self.A @ S @ self.A.T, self.A.T
+
+    def initialise(self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator) -> None:
+        """Small random gains in units of the data's std, zero offset at the data mean."""
+        with torch.no_grad():
+            gains = 0.1 * torch.randn(
+                self.action_dim, self.obs_dim, generator=generator, dtype=DTYPE
+            )
+            self.A.copy_(gains / std)
+            self.b.copy_(-(self.A @ mean))

@@ -1,0 +1,270 @@
+"""SB3 contract tests for PiPILCO, in the shape of sb3-contrib's, plus its faults."""
+
+import json
+import zipfile
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from gymnasium import spaces
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.evaluation import evaluate_policy
+
+import pi_mdp
+from pi_pilco import ModelFileError, PiPILCO
+from pi_pilco.moment_matching import saturating_cost
+
+FAST = dict(horizon=5, action_repeat=2, policy_iterations=3, gp_iterations=5, initial_state_samples=20)
+STEPS = 30  # 1 random + 2 learned episodes of 10 env steps
+
+
+def pendulum(pi: bool = True):
+    env = gym.make("pi_mdp/Pendulum-v0")
+    return pi_mdp.PiMDPWrapper(env) if pi else env
+
+
+def small_model(env, seed=0, policy="RBFPolicy", **kwargs):
+    return PiPILCO(policy, env, seed=seed, policy_kwargs={"n_basis": 5} if policy == "RBFPolicy" else None, **{**FAST, **kwargs})
+
+
+@pytest.mark.parametrize("pi", [True, False])
+@pytest.mark.parametrize("policy", ["RBFPolicy", "LinearPolicy"])
+def test_run(pi, policy):
+    model = small_model(pendulum(pi), policy=policy)
+    assert model.learn(STEPS) is model
+    assert model.num_timesteps == STEPS
+    assert len(model.inputs) == 15 and model.inputs.shape[1] == 4
+    assert [h["episodes"] for h in model.history] == [1, 2, 3]
+    assert "predicted_return" in model.history[-1]
+    action, state = model.predict(np.array([-1.0, 0.0, 0.0], dtype=np.float32))
+    assert action.shape == (1,) and state is None
+    assert model.action_space.contains(action.astype(np.float32))
+
+
+def test_cost_is_taken_in_natural_units_on_a_pi_env():
+    env = pi_mdp.PiMDPWrapper(gym.make("pi_mdp/Pendulum-v0", context={"m": 2.0, "l": 0.5}))
+    model = small_model(env)
+    transform, ctx = env.transform, env.context
+    m_pi = torch.tensor([-0.9, 0.1, 0.3], dtype=torch.float64)
+    a = torch.randn(3, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    S_pi = 0.01 * a @ a.T
+    k = torch.as_tensor(transform.observation_scale(ctx))
+    natural_mean = transform.observation_from_pi(m_pi, ctx)
+    expected = saturating_cost(
+        natural_mean, S_pi / torch.outer(k, k), torch.tensor(env.unwrapped.reward_target), torch.tensor(env.unwrapped.reward_weight)
+    )
+    torch.testing.assert_close(model.cost.expected_cost(m_pi, S_pi), expected)
+    assert model.cost.transform is transform
+
+
+def test_deterministic():
+    runs = []
+    for _ in range(2):
+        model = small_model(pendulum(), seed=3).learn(STEPS)
+        runs.append((model.history, [p.detach().clone() for p in model.policy.parameters()], model.inputs.copy()))
+    def untimed(history):
+        return [{k: v for k, v in h.items() if not k.endswith("seconds")} for h in history]
+
+    assert untimed(runs[0][0]) == untimed(runs[1][0])
+    np.testing.assert_array_equal(runs[0][2], runs[1][2])
+    for a, b in zip(runs[0][1], runs[1][1], strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    other = small_model(pendulum(), seed=4).learn(STEPS)
+    assert not np.array_equal(other.inputs, runs[0][2])
+
+
+def test_save_load(tmp_path):
+    env = pendulum()
+    model = small_model(env).learn(STEPS)
+    obs = np.random.default_rng(0).normal(size=(20, 3)).astype(np.float32)
+    actions, _ = model.predict(obs)
+    model.save(tmp_path / "model")
+    assert (tmp_path / "model.zip").exists()
+    for loaded in (PiPILCO.load(tmp_path / "model.zip"), PiPILCO.load(tmp_path / "model", env=env)):
+        np.testing.assert_array_equal(loaded.predict(obs)[0], actions)
+        np.testing.assert_array_equal(loaded.inputs, model.inputs)
+        assert loaded.num_timesteps == STEPS and loaded.horizon == FAST["horizon"]
+    # training continues after a load
+    loaded = PiPILCO.load(tmp_path / "model.zip", env=env)
+    loaded.learn(10, reset_num_timesteps=False)
+    assert loaded.num_timesteps == STEPS + 10 and len(loaded.inputs) == 20
+
+
+def test_load_refuses_env_with_other_units(tmp_path):
+    model = small_model(pendulum(pi=True)).learn(STEPS)
+    model.save(tmp_path / "m.zip")
+    with pytest.raises(ValueError, match="Π units"):
+        PiPILCO.load(tmp_path / "m.zip", env=pendulum(pi=False))
+    cart = pi_mdp.PiMDPWrapper(gym.make("pi_mdp/CartpoleSwingup-v0"))
+    with pytest.raises(ValueError, match="Π units"):
+        PiPILCO.load(tmp_path / "m.zip", env=cart)
+
+
+def test_load_faulty_files(tmp_path):
+    model = small_model(pendulum()).learn(STEPS)
+    good = tmp_path / "good.zip"
+    model.save(good)
+    data = good.read_bytes()
+    (tmp_path / "trunc.zip").write_bytes(data[: len(data) // 2])
+    with pytest.raises(ModelFileError, match="truncated"):
+        PiPILCO.load(tmp_path / "trunc.zip")
+    (tmp_path / "noise.zip").write_bytes(b"not a zip at all")
+    with pytest.raises(ModelFileError):
+        PiPILCO.load(tmp_path / "noise.zip")
+    with zipfile.ZipFile(good) as zf:
+        settings = zf.read("pi_pilco.json")
+    with zipfile.ZipFile(tmp_path / "bad_tensors.zip", "w") as zf:
+        zf.writestr("pi_pilco.json", settings)
+        zf.writestr("tensors.safetensors", b"\x00" * 64)
+    with pytest.raises(ModelFileError, match="corrupted"):
+        PiPILCO.load(tmp_path / "bad_tensors.zip")
+    with zipfile.ZipFile(tmp_path / "foreign.zip", "w") as zf:
+        zf.writestr("pi_pilco.json", json.dumps({"format": "something-else"}))
+        zf.writestr("tensors.safetensors", b"")
+    with pytest.raises(ModelFileError):
+        PiPILCO.load(tmp_path / "foreign.zip")
+    with pytest.raises(FileNotFoundError):
+        PiPILCO.load(tmp_path / "missing.zip")
+
+
+def test_pickle_payload_never_runs(tmp_path):
+    """An SB3-style file whose pickle would create a file when unpickled."""
+    import pickle
+
+    marker = tmp_path / "pwned"
+
+    class Payload:
+        def __reduce__(self):
+            return (open, (str(marker), "w"))
+
+    with zipfile.ZipFile(tmp_path / "sb3.zip", "w") as zf:
+        zf.writestr("data", pickle.dumps(Payload()))
+        zf.writestr("pytorch_variables.pth", pickle.dumps(Payload()))
+        zf.writestr("policy.pth", pickle.dumps(Payload()))
+    with pytest.raises(ModelFileError, match="pickle"):
+        PiPILCO.load(tmp_path / "sb3.zip")
+    assert not marker.exists()
+
+
+class StopAt(BaseCallback):
+    def __init__(self, n):
+        super().__init__()
+        self.n = n
+        self.calls = 0
+        self.started = self.ended = False
+
+    def _on_training_start(self):
+        self.started = True
+
+    def _on_training_end(self):
+        self.ended = True
+
+    def _on_step(self):
+        self.calls += 1
+        return self.calls < self.n
+
+
+def test_callback_stops_training_early():
+    cb = StopAt(13)
+    model = small_model(pendulum()).learn(1000, callback=cb)
+    assert model.num_timesteps == 13 and cb.started and cb.ended
+
+
+def test_progress_bar_and_evaluate_policy():
+    env = pendulum()
+    model = small_model(env).learn(STEPS, progress_bar=True)
+    mean, std = evaluate_policy(model, env, n_eval_episodes=2)
+    assert np.isfinite(mean) and 0 <= mean <= 200
+
+
+def test_tensorboard_tags(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    model = small_model(pendulum(), tensorboard_log=str(tmp_path))
+    model.learn(STEPS, tb_log_name="run")
+    (run_dir,) = list(tmp_path.iterdir())
+    acc = EventAccumulator(str(run_dir), size_guidance={"images": 0, "scalars": 0})
+    acc.Reload()
+    scalars = set(acc.Tags()["scalars"])
+    for tag in (
+        "gp/out0/lengthscale0",
+        "gp/out2/noise_variance",
+        "gp/out1/mll_per_point",
+        "pilco/predicted_return",
+        "pilco/real_return",
+        "pilco/policy_loss",
+        "pilco/n_data",
+        "time/policy_opt_seconds",
+    ):
+        assert tag in scalars, tag
+    images = set(acc.Tags()["images"])
+    assert {"pilco/predicted_state", "pilco/policy_loss_curve"} <= images
+
+
+def test_nan_objective_keeps_best_parameters(monkeypatch):
+    model = small_model(pendulum(), policy_iterations=6).learn(20)  # fitted once
+    calls = {"n": 0}
+    original = PiPILCO.predict_trajectory
+
+    def flaky(self, horizon=None):
+        calls["n"] += 1
+        means, covs, costs = original(self, horizon)
+        if calls["n"] == 3:
+            costs = costs * float("nan")
+        return means, covs, costs
+
+    monkeypatch.setattr(PiPILCO, "predict_trajectory", flaky)
+    model.learn(10, reset_num_timesteps=False)
+    assert model.num_timesteps == 30
+    assert all(torch.isfinite(p).all() for p in model.policy.parameters())
+
+
+class UnboundedActions(gym.Env):
+    observation_space = spaces.Box(-1, 1, (2,), np.float32)
+    action_space = spaces.Box(-np.inf, np.inf, (1,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        return np.zeros(2, np.float32), {}
+
+    def step(self, action):
+        return np.zeros(2, np.float32), 0.0, False, False, {}
+
+
+class ImageObs(UnboundedActions):
+    observation_space = spaces.Box(0, 255, (8, 8, 3), np.uint8)
+    action_space = spaces.Box(-1, 1, (1,), np.float32)
+
+
+def test_bad_spaces_are_refused_at_construction():
+    with pytest.raises(TypeError, match="continuous Box action space"):
+        PiPILCO("RBFPolicy", gym.make("CartPole-v1"))
+    with pytest.raises(ValueError, match="bounded action Box"):
+        PiPILCO("RBFPolicy", UnboundedActions())
+    with pytest.raises(TypeError, match="images are not supported"):
+        PiPILCO("RBFPolicy", ImageObs())
+
+
+def test_bad_settings_and_env_without_cost():
+    with pytest.raises(ValueError, match="horizon must be a positive integer"):
+        PiPILCO("RBFPolicy", pendulum(), horizon=0)
+    with pytest.raises(ValueError, match="multiple of action_repeat"):
+        PiPILCO("RBFPolicy", pendulum(), action_repeat=2, episode_steps=5)
+    env = gym.make("Pendulum-v1")
+    with pytest.raises(ValueError, match="reward_target"):
+        PiPILCO("RBFPolicy", env)
+    target, weight = np.array([1.0, 0.0, 0.0]), np.diag([4.0, 4.0, 0.0])
+    PiPILCO("RBFPolicy", env, cost_target=target, cost_weight=weight)
+    with pytest.raises(ValueError, match="cost_weight"):
+        PiPILCO("RBFPolicy", env, cost_target=target, cost_weight=np.eye(2))
+
+
+def test_set_env():
+    model = small_model(pendulum()).learn(STEPS)
+    # the Π action box is fixed at the wrapper's construction context; the context then moves
+    other = pi_mdp.PiMDPWrapper(gym.make("pi_mdp/Pendulum-v0"))
+    other.unwrapped.set_context(l=0.5)
+    model.set_env(other)
+    model.learn(10, reset_num_timesteps=False)
+    assert model.cost.context["l"] == 0.5
+    assert model.num_timesteps == STEPS + 10
