@@ -53,8 +53,10 @@ def cartpole_xml(
     mass fixes the mass whatever the length. The skybox include is dropped: it is visual only
     and costs ~0.1 s per compile.
 
-    :param pole_mass: pole mass (kg). :param pole_length: pole length (m).
-    :param cart_mass: cart mass (kg). :param g: gravitational acceleration (m/s²).
+    :param pole_mass: pole mass (kg).
+    :param pole_length: pole length (m).
+    :param cart_mass: cart mass (kg).
+    :param g: gravitational acceleration (m/s²).
     :return: the XML text and the assets dict for ``mujoco.MjModel.from_xml_string``.
     """
     xml, assets = _base_model()

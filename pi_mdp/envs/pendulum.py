@@ -31,11 +31,14 @@ def pendulum_step(
 
     ``theta_ddot = 3 g / (2 l) sin(theta) + 3 / (m l^2) u`` with theta = 0 upright.
 
-    :param theta: angles (rad). :param theta_dot: angular velocities (rad/s).
+    :param theta: angles (rad).
+    :param theta_dot: angular velocities (rad/s).
     :param torque: applied torques (N m), already clipped to the actuator limit.
-    :param m: pole mass (kg). :param l: pole length (m). :param g: gravity (m/s^2).
+    :param m: pole mass (kg).
+    :param l: pole length (m).
+    :param g: gravity (m/s^2).
     :param dt: time step (s).
-    :param max_speed: clip on |theta_dot| (rad/s) as in Gymnasium, or None for no clip.
+    :param max_speed: clip on the absolute angular velocity (rad/s) as in Gymnasium, or None for no clip.
     :return: the new angle (wrapped to [-pi, pi)) and angular velocity.
     """
     new_theta_dot = (
@@ -55,7 +58,7 @@ class ContextualPendulumEnv(ContextualEnv):
         ``"uniform"`` (Gymnasium's uniform start in θ ∈ [-π, π], θ̇ ∈ [-1, 1]).
     :param init_std: standard deviation of θ and θ̇ at a swing-up start (PILCO's S₀ = 0.01·I).
     :param cost_width: width of the saturating reward on the pole tip, in pole lengths.
-    :param max_speed: Gymnasium's clip on |θ̇| in rad/s, or None to disable it.
+    :param max_speed: Gymnasium's clip on the absolute θ̇ in rad/s, or None to disable it.
     :param render_mode: unused (no rendering); accepted for Gymnasium compatibility.
     """
 

@@ -1,0 +1,5 @@
+"""``python -m benchmarks`` is ``pi-bench``."""
+
+from benchmarks.cli import main
+
+main()

@@ -1,0 +1,209 @@
+"""``pi-bench``: train at the nominal context, evaluate over context grids, report, reproduce.
+
+Commands (rl-zoo's shape)::
+
+    pi-bench train --algo pilco --env pendulum --variant pi --seed 0
+    pi-bench evaluate runs/pendulum-pilco-pi-seed0
+    pi-bench report runs/
+    pi-bench reproduce --quick            # a few minutes: Π-PILCO vs PILCO on the pendulum
+    pi-bench reproduce --workers 2        # the full study of DESIGN §5 (hours)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from benchmarks._io import RESULTS_DIR, command_line
+from benchmarks.registry import ALGOS, SYSTEMS, VARIANTS, ConfigError, check_choice, study_config
+
+__all__ = ["main"]
+
+
+def _set_pairs(pairs: list[str]) -> dict[str, Any]:
+    """``key.sub=value`` pairs (values parsed as YAML) into a nested override dict."""
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        if "=" not in pair:
+            raise ConfigError(f"--set expects key=value, got {pair!r}")
+        key, raw = pair.split("=", 1)
+        node = out
+        parts = key.split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = yaml.safe_load(raw)
+    return out
+
+
+def _progress(total: int, desc: str) -> Any:
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=desc, unit="cell")
+
+
+def _single_cell_study(args: argparse.Namespace) -> tuple[dict[str, Any], Any]:
+    from benchmarks.sweep import Cell
+
+    check_choice("algorithm", args.algo, ALGOS)
+    check_choice("system", args.env, SYSTEMS)
+    check_choice(f"{args.algo} variant", args.variant, VARIANTS[args.algo])
+    study = {
+        "systems": [args.env],
+        "algos": {args.algo: {"variants": [args.variant], "seeds": [args.seed]}},
+        "eval": {"n_episodes": args.episodes, "seed": 12345, "steps": 200, "grids": args.grids},
+        "overrides": {args.algo: {args.env: _set_pairs(args.set)}} if args.set else {},
+    }
+    study = study_config_from_dict(study)
+    return study, Cell(args.env, args.algo, args.variant, args.seed)
+
+
+def study_config_from_dict(study: dict[str, Any]) -> dict[str, Any]:
+    """Validate an in-memory study config like a file one."""
+    import tempfile
+
+    with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as fh:
+        yaml.safe_dump(study, fh)
+    try:
+        return study_config(fh.name)
+    finally:
+        Path(fh.name).unlink()
+
+
+def cmd_train(args: argparse.Namespace) -> None:
+    from benchmarks.sweep import cell_config, prepare_root, run_cell
+
+    study, cell = _single_cell_study(args)
+    cell_config(cell, study)  # unknown keys fail here, before any work
+    root = Path(args.out)
+    prepare_root(root, study)
+    study_no_eval = {**study, "eval": {**study["eval"], "grids": []}}
+    run_cell(cell, study_no_eval, str(root))
+    print(f"trained {cell.key} -> {root / 'cells' / cell.key}")
+
+
+def cmd_evaluate(args: argparse.Namespace) -> None:
+    from benchmarks.sweep import Cell, evaluate_cell
+
+    folder = Path(args.run)
+    train = folder / "train.json"
+    if not train.exists():
+        raise ConfigError(f"{folder} holds no trained run (no train.json)")
+    record = json.loads(train.read_text())
+    system = next(k for k, v in SYSTEMS.items() if v == record["env_id"])
+    cell = Cell(system, record["algo"], record["variant"], int(record["seed"]))
+    study = {
+        "eval": {"n_episodes": args.episodes, "seed": args.seed, "steps": 200, "grids": args.grids}
+    }
+    done = evaluate_cell(cell, folder, study)
+    for grid, rec in done.items():
+        strict = [r["success_strict"] for r in rec["rows"]]
+        print(f"{cell.key} {grid}: mean strict success {sum(strict) / len(strict):.2f}")
+
+
+def cmd_report(args: argparse.Namespace) -> None:
+    from benchmarks.report import write_report
+
+    path = write_report(Path(args.root), command_line(), figures=not args.no_figures)
+    print(path.read_text())
+
+
+def cmd_reproduce(args: argparse.Namespace) -> None:
+    from benchmarks.report import write_report
+    from benchmarks.sweep import cell_config, cells_of, prepare_root, run_sweep
+
+    name = "quick" if args.quick else "paper"
+    study = study_config(args.config or name)
+    cells = cells_of(study)
+    for cell in cells:
+        cell_config(cell, study)  # every config resolves before any work starts
+    root = Path(args.out or RESULTS_DIR / name)
+    prepare_root(root, study)
+    print(f"study {name}: {len(cells)} cells -> {root}", flush=True)
+    bar = _progress(len(cells), "cells")
+    bar.update(
+        len(cells) - len([c for c in cells if not (root / "cells" / c.key / "train.json").exists()])
+    )
+    try:
+        run_sweep(
+            cells,
+            study,
+            root,
+            workers=args.workers,
+            executor=args.executor,
+            address=args.address,
+            on_done=lambda key: bar.update(1),
+        )
+    except KeyboardInterrupt:
+        print(
+            "\ninterrupted: finished cells are kept; run the same command to resume",
+            file=sys.stderr,
+        )
+        raise SystemExit(130) from None
+    finally:
+        bar.close()
+    path = write_report(root, command_line())
+    print(f"summary: {path}")
+    print(path.read_text())
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="pi-bench", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    grids = ["mass_length", "length", "mass"]
+
+    p = sub.add_parser("train", help="train one algorithm on one env with one seed")
+    p.add_argument("--algo", required=True, help=f"one of {list(ALGOS)}")
+    p.add_argument("--env", required=True, help=f"one of {list(SYSTEMS)}")
+    p.add_argument("--variant", default="pi", help="natural, pi or dr (SB3 only)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config key, e.g. model.horizon=30 (repeatable)",
+    )
+    p.add_argument("--episodes", type=int, default=100, help="evaluation episodes per context")
+    p.add_argument("--grids", nargs="*", default=grids)
+    p.add_argument("--out", default="runs", help="study folder (default: runs/)")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("evaluate", help="evaluate a trained run over context grids")
+    p.add_argument("run", help="a run folder (holding train.json and model.zip)")
+    p.add_argument("--grids", nargs="+", default=grids, choices=grids)
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--seed", type=int, default=12345, help="seed of the initial states")
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("report", help="figures and tables from evaluated runs")
+    p.add_argument("root", help="a study folder (holding cells/)")
+    p.add_argument("--no-figures", action="store_true")
+    p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("reproduce", help="the whole paper study (--quick: a few minutes)")
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--config", help="a study YAML instead of study_paper/study_quick")
+    p.add_argument("--out", help="study folder (default benchmarks/results/<paper|quick>)")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--executor", default="local", choices=["local", "ray"])
+    p.add_argument("--address", help="Ray cluster address (default: start a local instance)")
+    p.set_defaults(func=cmd_reproduce)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of ``pi-bench`` and ``python -m benchmarks``."""
+    args = build_parser().parse_args(argv)
+    try:
+        args.func(args)
+    except ConfigError as err:
+        raise SystemExit(f"pi-bench: error: {err}") from None
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,141 @@
+"""Evaluate a policy over many contexts and episodes at once (natural or Π policies).
+
+A policy is a batched function ``actions = policy(observations)`` in its own units: natural
+units for a natural policy, Π units for a Π policy (given its :class:`~pi_mdp.PiTransform`),
+exactly as :class:`~pi_mdp.PiMDPWrapper` would present them: Φ_Π with each row's own context
+on the way in, Φ_Π⁻¹ and the natural actuator limits on the way out.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from benchmarks.simulators import SIMULATORS, BatchSimulator
+from pi_mdp import PiTransform
+
+__all__ = ["EvalResult", "PolicyFn", "evaluate", "policy_fn_of"]
+
+PolicyFn = Callable[[np.ndarray], np.ndarray]
+
+#: velocity threshold of the paper's success test (natural units)
+SUCCESS_EPS = 0.05
+#: the strict test also asks the pole to be within this angle of upright (rad)
+UPRIGHT_TOL = 0.1
+
+
+@dataclass
+class EvalResult:
+    """Per-context, per-episode outcomes of an evaluation.
+
+    :param contexts: the evaluated contexts (full dicts, natural units).
+    :param returns: sum of per-step rewards in [0, 1], ``(n_contexts, n_episodes)``.
+    :param success_paper: last-step velocities within ``SUCCESS_EPS``.
+    :param success_strict: the same and the pole within ``UPRIGHT_TOL`` of upright.
+    :param final_obs: natural observation at the last step ``(n_contexts, n_episodes, d)``.
+    """
+
+    contexts: list[dict[str, float]]
+    returns: np.ndarray
+    success_paper: np.ndarray
+    success_strict: np.ndarray
+    final_obs: np.ndarray
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def summary(self) -> list[dict[str, float]]:
+        """One row per context: the context, mean return and both success rates."""
+        rows = []
+        for i, c in enumerate(self.contexts):
+            rows.append(
+                {
+                    **c,
+                    "mean_return": float(self.returns[i].mean()),
+                    "std_return": float(self.returns[i].std()),
+                    "success_paper": float(self.success_paper[i].mean()),
+                    "success_strict": float(self.success_strict[i].mean()),
+                }
+            )
+        return rows
+
+
+def policy_fn_of(model: Any) -> PolicyFn:
+    """A batched policy function from a PiPILCO or SB3 model (deterministic actions)."""
+    policy = getattr(model, "policy", None)
+    if policy is not None and hasattr(policy, "moment_match"):  # PILCO: call the module directly
+        import torch
+
+        def pilco(obs: np.ndarray) -> np.ndarray:
+            with torch.no_grad():
+                return policy(torch.as_tensor(obs, dtype=torch.float64)).numpy()
+
+        return pilco
+    return lambda obs: model.predict(obs.astype(np.float32), deterministic=True)[0]
+
+
+def evaluate(
+    policy: PolicyFn,
+    env_id: str,
+    contexts: Sequence[Mapping[str, float]],
+    n_episodes: int = 100,
+    seed: int = 0,
+    steps: int = 200,
+    control_interval: int = 1,
+    transform: PiTransform | None = None,
+    init_std: float = 0.1,
+) -> EvalResult:
+    """Run ``n_episodes`` episodes at each context with fixed initial states.
+
+    :param policy: batched policy in its own units (see the module docstring).
+    :param env_id: ``pi_mdp/Pendulum-v0`` or ``pi_mdp/CartpoleSwingup-v0``.
+    :param contexts: contexts to evaluate (partial dicts are completed with nominal values).
+    :param n_episodes: episodes per context (the same initial states at every context).
+    :param seed: seed of the initial states.
+    :param steps: env steps per episode (200 = 10 s, longer than PILCO's training horizon).
+    :param control_interval: env steps each action is held (PILCO's ``action_repeat``).
+    :param transform: the Π transform if the policy acts in Π units, else None.
+    :param init_std: std of the swing-up start noise (natural units).
+    """
+    if env_id not in SIMULATORS:
+        raise ValueError(f"no batched simulator for env {env_id!r}; known: {sorted(SIMULATORS)}")
+    if steps < 1 or control_interval < 1:
+        raise ValueError(
+            f"steps and control_interval must be >= 1, got {steps}, {control_interval}"
+        )
+    sim: BatchSimulator = SIMULATORS[env_id](contexts, n_episodes, seed)
+    sim.reset(init_std)
+    ctx_rows = sim.context_dict_rows() if transform is not None else None
+    returns = np.zeros(sim.batch)
+    action = np.zeros((sim.batch, len(sim.action_low)))
+    for t in range(steps):
+        if t % control_interval == 0:
+            obs = sim.observe()
+            if transform is not None:
+                obs_pi = np.asarray(transform.observation_to_pi(obs, ctx_rows))
+                action = np.asarray(transform.action_from_pi(policy(obs_pi), ctx_rows))
+            else:
+                action = np.asarray(policy(obs))
+            action = np.clip(action.reshape(sim.batch, -1), sim.action_low, sim.action_high)
+        sim.step(action)
+        returns += sim.reward(sim.observe())
+    final = sim.observe()
+    calm = np.all(np.abs(final[:, list(sim.velocity_indices)]) <= SUCCESS_EPS, axis=1)
+    upright = sim.upright_angle(final) <= UPRIGHT_TOL
+    shape = (sim.n_contexts, n_episodes)
+    return EvalResult(
+        contexts=sim.contexts,
+        returns=returns.reshape(shape),
+        success_paper=calm.reshape(shape),
+        success_strict=(calm & upright).reshape(shape),
+        final_obs=final.reshape(*shape, -1),
+        meta={
+            "env_id": env_id,
+            "n_episodes": n_episodes,
+            "seed": seed,
+            "steps": steps,
+            "control_interval": control_interval,
+            "pi_policy": transform is not None,
+        },
+    )

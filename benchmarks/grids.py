@@ -1,0 +1,89 @@
+"""Context grids of the protocol (DESIGN §5): c = a ⊙ c₀ with multipliers of the pole's mass
+and length, on a 2-D grid and 1-D sweeps."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from benchmarks.simulators import SIMULATORS
+
+__all__ = ["GRIDS", "POLE_KEYS", "Grid", "make_grid"]
+
+#: (mass, length) context names of the pole, per env
+POLE_KEYS: dict[str, tuple[str, str]] = {
+    "pi_mdp/Pendulum-v0": ("m", "l"),
+    "pi_mdp/CartpoleSwingup-v0": ("pole_mass", "pole_length"),
+}
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A set of contexts with the multipliers that made them.
+
+    :param name: ``mass_length`` (2-D), ``length`` or ``mass`` (1-D sweeps).
+    :param mass_multipliers: multiplier of the pole mass per context.
+    :param length_multipliers: multiplier of the pole length per context.
+    :param contexts: full contexts in natural units.
+    :param shape: ``(n_mass, n_length)`` for the 2-D grid, ``(n,)`` for sweeps.
+    """
+
+    name: str
+    mass_multipliers: np.ndarray
+    length_multipliers: np.ndarray
+    contexts: list[dict[str, float]]
+    shape: tuple[int, ...]
+
+
+#: grid name -> (number of points per axis, axes)
+GRIDS: dict[str, tuple[int, tuple[str, ...]]] = {
+    "mass_length": (11, ("mass", "length")),
+    "length": (21, ("length",)),
+    "mass": (21, ("mass",)),
+}
+
+
+def make_grid(
+    env_id: str, name: str, low: float = 0.5, high: float = 1.5, points: int | None = None
+) -> Grid:
+    """Contexts of one grid for one env.
+
+    :param env_id: a contextual env id.
+    :param name: ``mass_length``, ``length`` or ``mass``.
+    :param low: smallest multiplier.
+    :param high: largest multiplier.
+    :param points: points per axis (default: 11 for the 2-D grid, 21 for sweeps).
+    :raises ValueError: for unknown names or a box outside the env's valid context range.
+    """
+    if env_id not in POLE_KEYS:
+        raise ValueError(f"no context grid for env {env_id!r}; known: {sorted(POLE_KEYS)}")
+    if name not in GRIDS:
+        raise ValueError(f"unknown grid {name!r}; choose from {sorted(GRIDS)}")
+    if not 0 < low <= high:
+        raise ValueError(f"grid multipliers must satisfy 0 < low <= high, got {low}, {high}")
+    n_default, axes = GRIDS[name]
+    n = points or n_default
+    env_class = SIMULATORS[env_id].env_class
+    nominal = dict(env_class.nominal_context)
+    mass_key, length_key = POLE_KEYS[env_id]
+    for key in (mass_key, length_key):
+        lo, hi = env_class.context_range[key]
+        if not (lo <= low * nominal[key] and high * nominal[key] <= hi):
+            raise ValueError(
+                f"grid [{low}, {high}] x {key}={nominal[key]} leaves the env's valid range "
+                f"[{lo}, {hi}]"
+            )
+    values = np.linspace(low, high, n)
+    if axes == ("mass", "length"):
+        mass_mult, length_mult = (a.ravel() for a in np.meshgrid(values, values, indexing="ij"))
+        shape: tuple[int, ...] = (n, n)
+    elif axes == ("length",):
+        mass_mult, length_mult, shape = np.ones(n), values, (n,)
+    else:
+        mass_mult, length_mult, shape = values, np.ones(n), (n,)
+    contexts = [
+        {**nominal, mass_key: nominal[mass_key] * a, length_key: nominal[length_key] * b}
+        for a, b in zip(mass_mult, length_mult, strict=True)
+    ]
+    return Grid(name, mass_mult, length_mult, contexts, shape)

@@ -1,0 +1,227 @@
+"""The study's figures: success heatmaps, controllable-area curves, action equivariance and
+learning curves (PNG files, also written to TensorBoard as images)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from benchmarks.report import TAUS, Group
+
+__all__ = ["all_figures", "equivariance_data"]
+
+VARIANT_LABEL = {"natural": "natural", "pi": "Π", "dr": "context-randomised"}
+LENGTHS = (0.5, 0.75, 1.25, 1.5)
+
+
+def _label(algo: str, variant: str) -> str:
+    name = {"pilco": "PILCO", "sac": "SAC", "td3": "TD3", "ppo": "PPO"}[algo]
+    return f"Π-{name}" if variant == "pi" else f"{name} ({VARIANT_LABEL[variant]})"
+
+
+def heatmaps(agg: dict[Group, dict[str, Any]], system: str) -> Any:
+    """Strict success over the (mass, length) grid, one row per algorithm, natural vs Π."""
+    groups = [g for g in agg if g[0] == system and "mass_length" in agg[g]]
+    algos = sorted({g[1] for g in groups}, key=["pilco", "sac", "td3", "ppo"].index)
+    variants = [v for v in ("natural", "pi", "dr") if any(g[2] == v for g in groups)]
+    fig, axes = plt.subplots(
+        len(algos), len(variants), figsize=(3.6 * len(variants), 3.2 * len(algos)), squeeze=False
+    )
+    image = None
+    for i, algo in enumerate(algos):
+        for j, variant in enumerate(variants):
+            ax = axes[i][j]
+            entry = agg.get((system, algo, variant), {}).get("mass_length")
+            if entry is None:
+                ax.axis("off")
+                continue
+            n_mass, n_length = entry["shape"]
+            grid = np.asarray(entry["strict_mean"]).reshape(n_mass, n_length)
+            mass = np.asarray(entry["mass_multipliers"]).reshape(n_mass, n_length)[:, 0]
+            length = np.asarray(entry["length_multipliers"]).reshape(n_mass, n_length)[0]
+            image = ax.imshow(
+                grid,
+                origin="lower",
+                vmin=0,
+                vmax=1,
+                cmap="viridis",
+                extent=(length[0] - 0.05, length[-1] + 0.05, mass[0] - 0.05, mass[-1] + 0.05),
+                aspect="auto",
+            )
+            ax.plot(1.0, 1.0, "r+", ms=10, mew=2)
+            ax.set_title(f"{_label(algo, variant)} ({entry['n_seeds']} seeds)", fontsize=9)
+            ax.set_xlabel("pole length multiplier")
+            ax.set_ylabel("pole mass multiplier")
+    if image is not None:
+        fig.colorbar(image, ax=axes, shrink=0.8, label="strict success rate")
+    fig.suptitle(f"{system}: strict success (+ = training context)", fontsize=10)
+    return fig
+
+
+def control_area(agg: dict[Group, dict[str, Any]], system: str) -> Any:
+    """S(τ) for the pole-length and pole-mass sweeps, mean and range over seeds."""
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4), squeeze=False)
+    for ax, grid, title in (
+        (axes[0][0], "length", "pole length"),
+        (axes[0][1], "mass", "pole mass"),
+    ):
+        for (sys, algo, variant), entry in sorted(agg.items()):
+            if sys != system or grid not in entry:
+                continue
+            curves = np.asarray(entry[grid]["curves"])
+            line = ax.plot(TAUS, curves.mean(0), label=_label(algo, variant), lw=1.6)[0]
+            if len(curves) > 1:
+                ax.fill_between(
+                    TAUS, curves.min(0), curves.max(0), color=line.get_color(), alpha=0.15
+                )
+        ax.set_xlabel("τ (fraction of the training return)")
+        ax.set_ylabel("controllable area S(τ)")
+        ax.set_title(f"{system}: {title} in [0.5, 1.5] × nominal", fontsize=9)
+        ax.set_ylim(-0.02, 1.02)
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def equivariance_data(
+    groups: dict[Group, dict[int, dict[str, Any]]], system: str
+) -> dict[str, Any] | None:
+    """Actions of the natural and Π PILCO policies (seed 0 of each) on 100 training states,
+    at the nominal pole length and at several others (natural units)."""
+    import gymnasium as gym
+    import torch
+
+    from benchmarks.grids import POLE_KEYS
+    from benchmarks.registry import SYSTEMS
+    from pi_mdp import PiTransform
+    from pi_pilco import PiPILCO
+
+    pi_cells = groups.get((system, "pilco", "pi"))
+    nat_cells = groups.get((system, "pilco", "natural"))
+    if not pi_cells or not nat_cells:
+        return None
+    env_id = SYSTEMS[system]
+    pi_model = PiPILCO.load(Path(pi_cells[min(pi_cells)]["folder"]) / "model.zip")
+    nat_model = PiPILCO.load(Path(nat_cells[min(nat_cells)]["folder"]) / "model.zip")
+    env = gym.make(env_id).unwrapped
+    transform = PiTransform(env.metadata["units"])
+    nominal = env.get_context()
+    d = pi_model.policy.obs_dim
+    rng = np.random.default_rng(0)
+    rows = rng.choice(len(pi_model.inputs), size=min(100, len(pi_model.inputs)), replace=False)
+    states = np.asarray(transform.observation_from_pi(pi_model.inputs[rows, :d], nominal))
+
+    def pi_action(context: dict[str, float]) -> np.ndarray:
+        obs_pi = np.asarray(transform.observation_to_pi(states, context))
+        with torch.no_grad():
+            a_pi = pi_model.policy(torch.as_tensor(obs_pi)).numpy()
+        return np.asarray(transform.action_from_pi(a_pi, context))[:, 0]
+
+    with torch.no_grad():
+        natural = nat_model.policy(torch.as_tensor(states)).numpy()[:, 0]
+    length_key = POLE_KEYS[env_id][1]
+    perturbed = {
+        str(a): pi_action({**nominal, length_key: nominal[length_key] * a}).tolist()
+        for a in LENGTHS
+    }
+    return {
+        "states": states.tolist(),
+        "pi_nominal": pi_action(nominal).tolist(),
+        "pi_perturbed": perturbed,
+        "natural": natural.tolist(),
+        "length_key": length_key,
+    }
+
+
+def equivariance(data: dict[str, Any], system: str) -> Any:
+    """The paper's action-equivariance scatter: Π-policy actions at other pole lengths against
+    the nominal ones, beside the natural policy (whose actions do not change)."""
+    fig, axes = plt.subplots(1, 2, figsize=(8.5, 3.6), squeeze=False)
+    x = np.asarray(data["pi_nominal"])
+    for a, y in data["pi_perturbed"].items():
+        axes[0][0].scatter(x, y, s=8, label=f"l × {a}")
+    axes[0][0].set_title("Π-PILCO: actions rescale with the pole length", fontsize=9)
+    xn = np.asarray(data["natural"])
+    for a in data["pi_perturbed"]:
+        axes[0][1].scatter(xn, xn, s=8, label=f"l × {a}")
+    axes[0][1].set_title("PILCO: the same actions at every length", fontsize=9)
+    for ax in axes[0]:
+        lim = max(1e-9, np.abs(ax.get_xlim()).max())
+        ax.plot([-lim, lim], [-lim, lim], "k--", lw=0.8)
+        ax.set_xlabel("action at the nominal length (natural units)")
+        ax.set_ylabel("action at the perturbed length")
+        ax.legend(fontsize=7)
+    fig.suptitle(f"{system}: action equivariance on 100 training states", fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def learning_curves(groups: dict[Group, dict[int, dict[str, Any]]], system: str) -> Any:
+    """Return per training episode against seconds of interaction (PILCO: the strict-success
+    evaluation return at the nominal context; SB3: Monitor episode returns)."""
+    fig, ax = plt.subplots(figsize=(5.5, 3.4))
+    for (sys, algo, variant), seeds in sorted(groups.items()):
+        if sys != system:
+            continue
+        for k, (_seed, data) in enumerate(sorted(seeds.items())):
+            train = data["train"]
+            hist = train.get("history") or []
+            if algo == "pilco" and hist:
+                t = [h["timesteps"] * 0.05 for h in hist if "mean_return" in h]
+                r = [h["mean_return"] for h in hist if "mean_return" in h]
+            elif "curve" in train:
+                t, r = train["curve"]["seconds"], train["curve"]["returns"]
+            else:
+                continue
+            ax.plot(
+                t,
+                r,
+                marker="o" if algo == "pilco" else None,
+                ms=3,
+                lw=1,
+                alpha=0.8,
+                color=f"C{list(VARIANT_LABEL).index(variant) + 3 * (algo != 'pilco')}",
+                label=_label(algo, variant) if k == 0 else None,
+            )
+    ax.set_xlabel("interaction (s)")
+    ax.set_ylabel("episode return (200 steps)")
+    ax.set_xscale("log")
+    ax.legend(fontsize=7)
+    ax.set_title(f"{system}: learning curves", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def all_figures(
+    agg: dict[Group, dict[str, Any]], groups: dict[Group, dict[int, dict[str, Any]]], folder: Path
+) -> list[Path]:
+    """Write every figure of every system as PNG and to TensorBoard; returns the PNG paths."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    paths = []
+    writer = SummaryWriter(str(folder / "tb"))
+    systems = sorted({g[0] for g in agg})
+    for system in systems:
+        figs: dict[str, Any] = {
+            f"heatmaps_{system}": heatmaps(agg, system),
+            f"control_area_{system}": control_area(agg, system),
+            f"learning_curves_{system}": learning_curves(groups, system),
+        }
+        data = equivariance_data(groups, system)
+        if data is not None:
+            (folder / f"equivariance_{system}.json").write_text(json.dumps(data))
+            figs[f"equivariance_{system}"] = equivariance(data, system)
+        for name, fig in figs.items():
+            path = folder / f"{name}.png"
+            fig.savefig(path, dpi=110)
+            writer.add_figure(f"report/{name}", fig, close=True)
+            paths.append(path)
+    writer.close()
+    return paths

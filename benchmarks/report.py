@@ -1,0 +1,200 @@
+"""Aggregate evaluated cells into the study's tables, figures and Markdown summary."""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from benchmarks._io import write_json_atomic
+from benchmarks.metrics import bootstrap_ci, controllable_area, controllable_area_curve
+
+__all__ = ["TAUS", "aggregate", "load_cells", "write_report"]
+
+TAUS = np.linspace(0.0, 1.0, 51)
+Group = tuple[str, str, str]  # system, algo, variant
+
+
+def load_cells(root: Path) -> dict[Group, dict[int, dict[str, Any]]]:
+    """``{(system, algo, variant): {seed: {"train": ..., grid: eval record}}}`` from disk."""
+    groups: dict[Group, dict[int, dict[str, Any]]] = defaultdict(dict)
+    for train_path in sorted((root / "cells").glob("*/train.json")):
+        folder = train_path.parent
+        evals = {
+            p.stem.removeprefix("eval_"): json.loads(p.read_text())
+            for p in folder.glob("eval_*.json")
+        }
+        if not evals:
+            continue
+        cell = next(iter(evals.values()))["cell"]
+        group = (cell["system"], cell["algo"], cell["variant"])
+        groups[group][cell["seed"]] = {
+            "train": json.loads(train_path.read_text()),
+            **evals,
+            "folder": str(folder),
+        }
+    return dict(groups)
+
+
+def _nominal_index(record: dict[str, Any]) -> int:
+    mass = np.asarray(record["mass_multipliers"])
+    length = np.asarray(record["length_multipliers"])
+    return int(np.argmin(np.abs(mass - 1.0) + np.abs(length - 1.0)))
+
+
+def _per_seed(record: dict[str, Any]) -> dict[str, Any]:
+    rows = record["rows"]
+    returns = np.array([r["mean_return"] for r in rows])
+    strict = np.array([r["success_strict"] for r in rows])
+    paper = np.array([r["success_paper"] for r in rows])
+    nominal = _nominal_index(record)
+    r_train = float(returns[nominal])
+    return {
+        "returns": returns,
+        "strict": strict,
+        "paper": paper,
+        "r_train": r_train,
+        "s09": controllable_area(returns, r_train, 0.9),
+        "curve": controllable_area_curve(returns, r_train, TAUS),
+        "frac_strict": float(np.mean(strict >= 0.9)),
+        "gap": float(np.mean(r_train - returns)),
+    }
+
+
+def aggregate(groups: dict[Group, dict[int, dict[str, Any]]]) -> dict[Group, dict[str, Any]]:
+    """Per group and grid: per-seed metrics and their mean with 95 % bootstrap intervals."""
+    out: dict[Group, dict[str, Any]] = {}
+    for group, seeds in sorted(groups.items()):
+        entry: dict[str, Any] = {"seeds": sorted(seeds)}
+        for grid in ("mass_length", "length", "mass"):
+            per = [_per_seed(seeds[s][grid]) for s in sorted(seeds) if grid in seeds[s]]
+            if not per:
+                continue
+            record = next(seeds[s][grid] for s in sorted(seeds) if grid in seeds[s])
+            entry[grid] = {
+                "shape": record["shape"],
+                "mass_multipliers": record["mass_multipliers"],
+                "length_multipliers": record["length_multipliers"],
+                "strict_mean": np.mean([p["strict"] for p in per], axis=0),
+                "paper_mean": np.mean([p["paper"] for p in per], axis=0),
+                "returns_mean": np.mean([p["returns"] for p in per], axis=0),
+                "curves": np.array([p["curve"] for p in per]),
+                "s09": bootstrap_ci([p["s09"] for p in per]),
+                "frac_strict": bootstrap_ci([p["frac_strict"] for p in per]),
+                "r_train": bootstrap_ci([p["r_train"] for p in per]),
+                "gap": bootstrap_ci([p["gap"] for p in per]),
+                "n_seeds": len(per),
+            }
+        out[group] = entry
+    return out
+
+
+def _fmt(ci: tuple[float, float, float], digits: int = 2) -> str:
+    mean, low, high = ci
+    return f"{mean:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
+
+
+def headline_rows(agg: dict[Group, dict[str, Any]]) -> list[dict[str, Any]]:
+    """The headline table: S(0.9) and the strict-success fraction on the 2-D grid."""
+    rows = []
+    for (system, algo, variant), entry in agg.items():
+        g = entry.get("mass_length")
+        if g is None:
+            continue
+        rows.append(
+            {
+                "system": system,
+                "algo": algo,
+                "variant": variant,
+                "seeds": g["n_seeds"],
+                "S(0.9)": _fmt(g["s09"]),
+                "strict>=0.9": _fmt(g["frac_strict"]),
+                "R(c_train)": _fmt(g["r_train"], 1),
+                "mean GenGap": _fmt(g["gap"], 1),
+            }
+        )
+    return rows
+
+
+def _markdown_table(rows: list[dict[str, Any]]) -> str:
+    if not rows:
+        return "(no evaluated cells yet)"
+    keys = list(rows[0])
+    lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    lines += ["| " + " | ".join(str(r[k]) for k in keys) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def write_report(root: Path, command: str, figures: bool = True) -> Path:
+    """Write ``report/summary.md``, ``headline.csv``, ``metrics.json`` and the figures."""
+    report = root / "report"
+    report.mkdir(parents=True, exist_ok=True)
+    groups = load_cells(root)
+    agg = aggregate(groups)
+    rows = headline_rows(agg)
+    with open(report / "headline.csv", "w", newline="") as fh:
+        if rows:
+            writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+    metrics = {
+        "/".join(group): {
+            grid: {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in vals.items()}
+            for grid, vals in entry.items()
+            if isinstance(vals, dict)
+        }
+        for group, entry in agg.items()
+    }
+    write_json_atomic(report / "metrics.json", {"taus": TAUS.tolist(), "groups": metrics})
+    figure_paths: list[Path] = []
+    if figures and agg:
+        from benchmarks.plots import all_figures
+
+        figure_paths = all_figures(agg, groups, report)
+    pilco_rows = []
+    for (system, algo, variant), seeds in sorted(groups.items()):
+        if algo != "pilco":
+            continue
+        for seed, data in sorted(seeds.items()):
+            t = data["train"]
+            pilco_rows.append(
+                {
+                    "system": system,
+                    "variant": variant,
+                    "seed": seed,
+                    "solved": "yes" if t["solved"] else "no",
+                    "episodes": t["episodes"],
+                    "interaction (s)": f"{t['interaction_seconds']:.1f}",
+                    "train wall (s)": f"{t['train_wall_seconds']:.0f}",
+                    "strict at nominal": t["final_success_strict"],
+                }
+            )
+    text = [
+        "# Generalisation study",
+        "",
+        f"Made by `{command}`. Cells (training runs) are under `cells/`, each with its config, "
+        "model, TensorBoard logs and evaluation JSON.",
+        "",
+        "## Headline (11 × 11 grid of pole mass × length multipliers in [0.5, 1.5])",
+        "",
+        "S(0.9): fraction of the grid where the mean return is at least 0.9 of the return at "
+        "the training context; strict>=0.9: fraction of grid cells whose strict success rate is "
+        "at least 0.9. Means over training seeds with 95 % bootstrap intervals.",
+        "",
+        _markdown_table(rows),
+        "",
+        "## PILCO training at the nominal context",
+        "",
+        _markdown_table(pilco_rows),
+        "",
+        "## Figures",
+        "",
+    ]
+    text += [f"![{p.stem}]({p.name})" for p in figure_paths]
+    path = report / "summary.md"
+    path.write_text("\n".join(text) + "\n")
+    return path

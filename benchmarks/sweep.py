@@ -1,0 +1,270 @@
+"""The study as a sweep of cells (algorithm × system × variant × seed), resumable.
+
+Every cell trains at the nominal context, then evaluates each grid; each result is written
+atomically, and a cell whose files exist is not redone, so a sweep killed at any point and
+started again only does the missing work. Cells run in local worker processes by default or as
+Ray tasks (``executor="ray"``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable, Iterable
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+from benchmarks._io import write_json_atomic
+from benchmarks.registry import SYSTEMS, ConfigError, algo_config
+
+__all__ = ["Cell", "cells_of", "evaluate_cell", "prepare_root", "run_cell", "run_sweep"]
+
+
+@dataclass(frozen=True, order=True)
+class Cell:
+    """One training run of the study and its evaluations."""
+
+    system: str
+    algo: str
+    variant: str
+    seed: int
+
+    @property
+    def key(self) -> str:
+        return f"{self.system}-{self.algo}-{self.variant}-seed{self.seed}"
+
+    @property
+    def env_id(self) -> str:
+        return SYSTEMS[self.system]
+
+
+def cells_of(study: dict[str, Any]) -> list[Cell]:
+    """All cells of a study config, in a deterministic order."""
+    cells = []
+    for system in study["systems"]:
+        for algo, spec in study["algos"].items():
+            for seed in spec["seeds"]:
+                for variant in spec["variants"]:
+                    cells.append(Cell(system, algo, variant, int(seed)))
+    return sorted(cells)
+
+
+def cell_config(cell: Cell, study: dict[str, Any]) -> dict[str, Any]:
+    """The algorithm config of a cell with the study's overrides."""
+    override = (study.get("overrides") or {}).get(cell.algo, {}).get(cell.system, {})
+    cfg = algo_config(cell.algo, cell.system, override)
+    if cell.algo == "pilco":
+        # the nominal success check during PILCO training uses the study's evaluation seed
+        cfg["eval"] = {**cfg["eval"], "seed": study["eval"]["seed"]}
+    return cfg
+
+
+def prepare_root(root: Path, study: dict[str, Any]) -> None:
+    """Create the study folder, or check that it holds a run of this same configuration.
+
+    :raises ConfigError: if ``root`` holds a study of another configuration.
+    """
+    root.mkdir(parents=True, exist_ok=True)
+    marker = root / "study.json"
+    if marker.exists():
+        saved = json.loads(marker.read_text())
+        if saved != study:
+            raise ConfigError(
+                f"{root} holds a study of another configuration ({marker}); use another --out "
+                "or delete it"
+            )
+    else:
+        write_json_atomic(marker, study)
+
+
+def _load_policy(cell: Cell, folder: Path) -> tuple[Callable[..., Any], Any, int]:
+    """Batched policy, its Π transform (or None) and control interval, from a trained cell."""
+    import gymnasium as gym
+
+    from benchmarks.evaluation import policy_fn_of
+    from pi_mdp import PiTransform
+
+    transform = None
+    if cell.variant == "pi":
+        transform = PiTransform(gym.spec(cell.env_id).make().unwrapped.metadata["units"])
+    if cell.algo == "pilco":
+        from pi_pilco import PiPILCO
+
+        model = PiPILCO.load(folder / "model.zip")
+        return policy_fn_of(model), transform, model.action_repeat
+    from benchmarks.baselines import load_sb3
+
+    return policy_fn_of(load_sb3(cell.algo, folder)), transform, 1
+
+
+def evaluate_cell(cell: Cell, folder: Path, study: dict[str, Any]) -> dict[str, Any]:
+    """Evaluate a trained cell on every grid of the study (skipping grids already done)."""
+    import numpy as np
+
+    from benchmarks.evaluation import evaluate
+    from benchmarks.grids import make_grid
+
+    ev = study["eval"]
+    done: dict[str, Any] = {}
+    policy = None
+    for grid_name in ev["grids"]:
+        path = folder / f"eval_{grid_name}.json"
+        if path.exists():
+            done[grid_name] = json.loads(path.read_text())
+            continue
+        if policy is None:
+            policy, transform, interval = _load_policy(cell, folder)
+        grid = make_grid(cell.env_id, grid_name)
+        res = evaluate(
+            policy,
+            cell.env_id,
+            grid.contexts,
+            n_episodes=ev["n_episodes"],
+            seed=ev["seed"],
+            steps=ev["steps"],
+            control_interval=interval,
+            transform=transform,
+        )
+        record = {
+            "cell": asdict(cell),
+            "grid": grid_name,
+            "shape": list(grid.shape),
+            "mass_multipliers": grid.mass_multipliers.tolist(),
+            "length_multipliers": grid.length_multipliers.tolist(),
+            "meta": res.meta,
+            "rows": res.summary(),
+            "returns": np.round(res.returns, 6).tolist(),
+        }
+        write_json_atomic(path, record)
+        done[grid_name] = record
+    return done
+
+
+def run_cell(cell: Cell, study: dict[str, Any], root: str) -> str:
+    """Train (if needed) and evaluate one cell; returns its key. Safe to call again."""
+    folder = Path(root) / "cells" / cell.key
+    folder.mkdir(parents=True, exist_ok=True)
+    cfg = cell_config(cell, study)
+    prefix = f"[{cell.key}] "
+    if cell.algo == "pilco":
+        from benchmarks.train import train_pilco
+
+        train_pilco(cell.env_id, cell.variant, cell.seed, cfg, folder, prefix, tensorboard=True)
+    elif not (folder / "train.json").exists():
+        from benchmarks.baselines import train_sb3
+
+        train_sb3(cell.algo, cell.env_id, cell.variant, cell.seed, cfg, folder)
+    evaluate_cell(cell, folder, study)
+    return cell.key
+
+
+def _cell_done(cell: Cell, study: dict[str, Any], root: Path) -> bool:
+    folder = root / "cells" / cell.key
+    names = ["train.json"] + [f"eval_{g}.json" for g in study["eval"]["grids"]]
+    return all((folder / n).exists() for n in names)
+
+
+def _init_worker() -> None:
+    # one torch thread per process: stable timings, no contention between workers
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def run_sweep(
+    cells: Iterable[Cell],
+    study: dict[str, Any],
+    root: Path,
+    workers: int = 1,
+    executor: str = "local",
+    address: str | None = None,
+    on_done: Callable[[str], None] | None = None,
+) -> list[str]:
+    """Run every unfinished cell; returns the keys run now. Finished cells are skipped.
+
+    :param cells: the cells to run.
+    :param study: the study config.
+    :param root: the study folder.
+    :param workers: local worker processes (``executor="local"``).
+    :param executor: ``"local"`` or ``"ray"``.
+    :param address: Ray cluster address (``"auto"``, ``"ray://host:port"``); None starts a
+        local Ray instance.
+    :param on_done: called with each finished cell's key (progress bars).
+    """
+    todo = [c for c in cells if not _cell_done(c, study, root)]
+    if not todo:
+        return []
+    if executor == "ray":
+        return _run_ray(todo, study, root, workers, address, on_done)
+    if executor != "local":
+        raise ConfigError(f"unknown executor {executor!r}; choose 'local' or 'ray'")
+    if workers <= 1:
+        finished = []
+        for cell in todo:
+            _init_worker()
+            finished.append(run_cell(cell, study, str(root)))
+            if on_done:
+                on_done(cell.key)
+        return finished
+    finished = []
+    with ProcessPoolExecutor(
+        workers, mp_context=get_context("spawn"), initializer=_init_worker
+    ) as pool:
+        pending: set[Future[str]] = {pool.submit(run_cell, c, study, str(root)) for c in todo}
+        try:
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    key = fut.result()
+                    finished.append(key)
+                    if on_done:
+                        on_done(key)
+        except BaseException:
+            # Ctrl-C or a failed cell: finished cells are on disk; do not start new ones
+            for fut in pending:
+                fut.cancel()
+            raise
+    return finished
+
+
+def _run_ray(
+    todo: list[Cell],
+    study: dict[str, Any],
+    root: Path,
+    workers: int,
+    address: str | None,
+    on_done: Callable[[str], None] | None,
+) -> list[str]:
+    try:
+        import ray
+    except ImportError as err:  # pragma: no cover - ray is in the bench extra
+        raise ConfigError("--executor ray needs ray: pip install 'pi-mdp[bench]'") from err
+    started_here = not ray.is_initialized()
+    if started_here:
+        if address is None:
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        else:
+            ray.init(address=address, log_to_driver=False)
+    try:
+        remote = ray.remote(num_cpus=1)(_ray_cell)
+        refs = [remote.remote(c, study, str(root)) for c in todo]
+        finished = []
+        while refs:
+            ready, refs = ray.wait(refs, num_returns=1)
+            key = ray.get(ready[0])
+            finished.append(key)
+            if on_done:
+                on_done(key)
+        return finished
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+def _ray_cell(cell: Cell, study: dict[str, Any], root: str) -> str:
+    _init_worker()
+    return run_cell(cell, study, root)

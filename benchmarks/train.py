@@ -1,0 +1,113 @@
+"""Training one cell of the study (algorithm × env × variant × seed) at the nominal context."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+from benchmarks._io import command_line, machine, write_json_atomic
+
+__all__ = ["ENV_DT", "train_pilco"]
+
+ENV_DT = {"pi_mdp/Pendulum-v0": 0.05, "pi_mdp/CartpoleSwingup-v0": 0.05}
+
+
+def train_pilco(
+    env_id: str,
+    variant: str,
+    seed: int,
+    cfg: dict[str, Any],
+    folder: Path,
+    log_prefix: str = "",
+    tensorboard: bool = False,
+) -> dict[str, Any]:
+    """Train PILCO (``variant="natural"``) or Π-PILCO (``"pi"``) episode by episode.
+
+    After each learned episode the strict success rate (DESIGN §5) is measured at the nominal
+    context on ``cfg["eval"]`` episodes; training stops once it reaches
+    ``cfg["train"]["success_target"]`` or after ``cfg["train"]["max_episodes"]``.
+    Writes ``folder/model.zip`` and ``folder/train.json`` (atomically); if ``train.json``
+    exists the run is not repeated and its record is returned.
+
+    :param env_id: contextual env id.
+    :param variant: ``"pi"`` or ``"natural"``.
+    :param seed: training seed.
+    :param cfg: ``{"model": PiPILCO kwargs, "train": {...}, "eval": {...}}``.
+    :param folder: run folder.
+    :param log_prefix: prefix of the progress lines printed per episode.
+    :param tensorboard: write TensorBoard logs under ``folder/tb``.
+    """
+    import gymnasium as gym
+    import torch
+
+    import pi_mdp
+    from benchmarks.evaluation import evaluate, policy_fn_of
+    from pi_pilco import PiPILCO
+
+    record_path = folder / "train.json"
+    if record_path.exists():
+        return json.loads(record_path.read_text())
+    if variant not in ("pi", "natural"):
+        raise ValueError(f"PILCO variants are 'pi' and 'natural', got {variant!r}")
+    torch.set_num_threads(1)  # stable timings, and two runs side by side on 2 cores
+    env = gym.make(env_id)
+    if variant == "pi":
+        env = pi_mdp.PiMDPWrapper(env)
+    tb = str(folder / "tb") if tensorboard else None
+    model = PiPILCO("RBFPolicy", env, seed=seed, tensorboard_log=tb, **cfg["model"])
+    transform = env.transform if variant == "pi" else None
+    nominal = [env.unwrapped.get_context()]
+    ev, tr = cfg["eval"], cfg["train"]
+    episodes: list[dict[str, Any]] = []
+    train_seconds = 0.0
+    solved_at = None
+    for episode in range(1, tr["max_episodes"] + 1):
+        start = time.perf_counter()
+        model.learn(model.control_steps, reset_num_timesteps=episode == 1, tb_log_name="pilco")
+        train_seconds += time.perf_counter() - start
+        row: dict[str, Any] = dict(model.history[-1])
+        if episode > model.n_random_episodes:
+            res = evaluate(
+                policy_fn_of(model),
+                env_id,
+                nominal,
+                n_episodes=ev["n_episodes"],
+                seed=ev["seed"],
+                steps=ev["steps"],
+                control_interval=model.action_repeat,
+                transform=transform,
+            )
+            row.update(res.summary()[0])
+            print(
+                f"{log_prefix}episode {episode}: strict {row['success_strict']:.2f} paper "
+                f"{row['success_paper']:.2f} return {row['mean_return']:.1f} "
+                f"({train_seconds:.0f} s)",
+                flush=True,
+            )
+        row["train_wall_seconds"] = train_seconds
+        episodes.append(row)
+        if row.get("success_strict", 0.0) >= tr["success_target"]:
+            solved_at = episode
+            break
+    result = {
+        "command": command_line(),
+        "machine": machine(),
+        "algo": "pilco",
+        "env_id": env_id,
+        "config": cfg,
+        "variant": variant,
+        "seed": seed,
+        "solved": solved_at is not None,
+        "episodes": solved_at or len(episodes),
+        "interaction_seconds": model.num_timesteps * ENV_DT[env_id],
+        "train_wall_seconds": train_seconds,
+        "final_success_strict": episodes[-1].get("success_strict"),
+        "final_success_paper": episodes[-1].get("success_paper"),
+        "history": episodes,
+    }
+    folder.mkdir(parents=True, exist_ok=True)
+    model.save(folder / "model.zip")
+    write_json_atomic(record_path, result)
+    return result

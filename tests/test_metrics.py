@@ -1,0 +1,83 @@
+"""Metrics and the batched evaluation against hand-computed values and the single env."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import pi_mdp
+from benchmarks.evaluation import evaluate
+from benchmarks.metrics import bootstrap_ci, controllable_area, controllable_area_curve, generalisation_gap
+
+
+def test_generalisation_gap():
+    np.testing.assert_allclose(generalisation_gap([10.0, 7.5, 12.0], 10.0), [0.0, 2.5, -2.0])
+
+
+def test_controllable_area_by_hand():
+    returns = np.array([[100.0, 95.0, 50.0], [89.0, 90.0, 0.0]])
+    assert controllable_area(returns, 100.0, 0.9) == pytest.approx(3 / 6)
+    assert controllable_area(returns, 100.0, 0.5) == pytest.approx(5 / 6)
+    assert controllable_area(returns, 100.0, 0.0) == 1.0
+    curve = controllable_area_curve(returns, 100.0, [0.0, 0.5, 0.9, 1.0])
+    np.testing.assert_allclose(curve, [1.0, 5 / 6, 3 / 6, 1 / 6])
+    with pytest.raises(ValueError, match="tau"):
+        controllable_area(returns, 100.0, 1.5)
+
+
+def test_bootstrap_ci():
+    mean, low, high = bootstrap_ci([1.0, 1.0, 1.0])
+    assert mean == low == high == 1.0
+    mean, low, high = bootstrap_ci([0.0, 1.0, 2.0, 3.0, 4.0], seed=1)
+    assert mean == 2.0 and 0.0 <= low < 2.0 < high <= 4.0
+    assert bootstrap_ci([3.0]) == (3.0, 3.0, 3.0)
+
+
+def test_batched_evaluation_matches_the_env_step_by_step():
+    """The pendulum batch simulator reproduces gym.make episodes with the same policy."""
+
+    def policy(obs):  # a fixed nonlinear feedback in natural units
+        return np.clip(-2.0 * obs[:, 1:2] - 0.5 * obs[:, 2:3], -2, 2)
+
+    ctx = [{"m": 1.0, "l": 1.0}, {"m": 1.4, "l": 0.7}]
+    res = evaluate(policy, "pi_mdp/Pendulum-v0", ctx, n_episodes=3, seed=0, steps=50)
+    sim_returns = res.returns
+    for ci, c in enumerate(ctx):
+        for ep in range(3):
+            env = gym.make("pi_mdp/Pendulum-v0", context=c)
+            env.reset(seed=0)
+            start = np.array([np.pi, 0.0]) + 0.1 * np.random.default_rng(0).standard_normal((3, 2))[ep]
+            env.unwrapped.state = start
+            obs = env.unwrapped._obs().astype(np.float64)
+            total = 0.0
+            for _ in range(50):
+                obs, r, *_ = env.step(policy(obs[None].astype(np.float64))[0].astype(np.float32))
+                total += r
+            assert sim_returns[ci, ep] == pytest.approx(total, rel=1e-4)
+
+
+def test_pi_policy_evaluation_is_equivariant_under_mass():
+    """A Π policy gives identical Π trajectories, hence returns, at any pole mass."""
+    env = pi_mdp.PiMDPWrapper(gym.make("pi_mdp/Pendulum-v0"))
+
+    def pi_policy(obs_pi):
+        return np.clip(-0.05 * obs_pi[:, 1:2] - 0.02 * obs_pi[:, 2:3], -0.04, 0.04)
+
+    res = evaluate(pi_policy, "pi_mdp/Pendulum-v0", [{"m": 1.0}, {"m": 1.5}], n_episodes=4, steps=80, transform=env.transform)
+    np.testing.assert_allclose(res.returns[0], res.returns[1], rtol=1e-9)
+
+
+def test_success_definitions():
+    """Hanging at rest counts as a paper success but not as a strict one."""
+
+    def zero(obs):
+        return np.zeros((len(obs), 1))
+
+    res = evaluate(zero, "pi_mdp/Pendulum-v0", [{}], n_episodes=5, steps=200, init_std=0.0)
+    assert res.success_paper.all() and not res.success_strict.any()
+
+
+def test_bad_inputs():
+    with pytest.raises(ValueError, match="no batched simulator"):
+        evaluate(lambda o: o, "Pendulum-v1", [{}])
+    with pytest.raises(ValueError, match=r"unknown context name\(s\) \['mass'\]"):
+        evaluate(lambda o: o, "pi_mdp/Pendulum-v0", [{"mass": 2.0}])
