@@ -32,7 +32,11 @@ def heatmaps(agg: dict[Group, dict[str, Any]], system: str) -> Any:
     algos = sorted({g[1] for g in groups}, key=["pilco", "sac", "td3", "ppo"].index)
     variants = [v for v in ("natural", "pi", "dr") if any(g[2] == v for g in groups)]
     fig, axes = plt.subplots(
-        len(algos), len(variants), figsize=(3.6 * len(variants), 3.2 * len(algos)), squeeze=False
+        len(algos),
+        len(variants),
+        figsize=(3.8 * len(variants) + 1.0, 3.3 * len(algos) + 0.5),
+        squeeze=False,
+        constrained_layout=True,
     )
     image = None
     for i, algo in enumerate(algos):

@@ -45,15 +45,21 @@ def check_choice(kind: str, value: str, choices: Any) -> str:
     return value
 
 
-def merge(base: dict[str, Any], override: dict[str, Any], where: str = "") -> dict[str, Any]:
-    """Deep-merge ``override`` into a copy of ``base``; unknown keys are an error."""
+def merge(
+    base: dict[str, Any],
+    override: dict[str, Any],
+    where: str = "",
+    open_at: frozenset[str] = frozenset(),
+) -> dict[str, Any]:
+    """Deep-merge ``override`` into a copy of ``base``; unknown keys are an error, except in
+    the sections named in ``open_at`` (validated by their owner afterwards)."""
     out = copy.deepcopy(base)
     for key, value in override.items():
         path = f"{where}.{key}" if where else key
-        if key not in out:
+        if key not in out and where.rpartition(".")[2] not in open_at:
             raise ConfigError(f"config key {path!r} does not exist; valid keys: {sorted(out)}")
-        if isinstance(value, dict) and isinstance(out[key], dict) and key != "policy_kwargs":
-            out[key] = merge(out[key], value, path)
+        if isinstance(value, dict) and isinstance(out.get(key), dict) and key != "policy_kwargs":
+            out[key] = merge(out[key], value, path, open_at)
         else:
             out[key] = copy.deepcopy(value)
     return out
@@ -66,10 +72,22 @@ def algo_config(algo: str, system: str, override: dict[str, Any] | None = None) 
     path = CONFIG_DIR / f"{algo}_{system}.yaml"
     if not path.exists():
         raise ConfigError(f"no config {path.name} for {algo} on {system}")
-    cfg = yaml.safe_load(path.read_text()) or {}
+    name = f"{algo}_{system}"
     if algo == "pilco":
-        _check_pilco(cfg, path.name)
-    return merge(cfg, override or {}, f"{algo}_{system}")
+        cfg = yaml.safe_load(path.read_text()) or {}
+        # any PiPILCO parameter may be set in "model"; checked after the merge
+        merged = merge(cfg, override or {}, name, frozenset({"model"}))
+        _check_pilco(merged, path.name)
+        return merged
+    from benchmarks.baselines import load_config, parse_config
+
+    # SB3 configs are constructor arguments: any may be added, the SB3 signature checks them
+    merged = merge(load_config(algo, SYSTEMS[system]), override or {}, name, frozenset({name}))
+    try:
+        parse_config(algo, merged)
+    except ValueError as err:
+        raise ConfigError(f"{path.name}: {err}") from err
+    return merged
 
 
 def _check_pilco(cfg: dict[str, Any], name: str) -> None:
@@ -82,7 +100,9 @@ def _check_pilco(cfg: dict[str, Any], name: str) -> None:
         raise ConfigError(
             f"{name}: unknown section(s) {sorted(unknown)}; valid: {sorted(PILCO_SECTIONS)}"
         )
-    params = set(inspect.signature(PiPILCO.__init__).parameters) - {"self", "policy", "env"}
+    # the sweep sets the seed, the log folder and the device itself
+    set_here = {"self", "policy", "env", "seed", "tensorboard_log", "device", "_init_setup_model"}
+    params = set(inspect.signature(PiPILCO.__init__).parameters) - set_here
     bad = set(cfg.get("model", {})) - params
     if bad:
         raise ConfigError(

@@ -1,0 +1,133 @@
+"""pi-bench end to end on a tiny pendulum study, resume, bad input, and the Ray executor."""
+
+import json
+
+import pytest
+import yaml
+
+from benchmarks import sweep as sweep_module
+from benchmarks.cli import main
+from benchmarks.registry import ConfigError, study_config
+from benchmarks.sweep import cells_of, prepare_root, run_sweep
+
+TINY_PILCO = {
+    "model": {
+        "horizon": 5,
+        "action_repeat": 2,
+        "policy_iterations": 2,
+        "gp_iterations": 3,
+        "initial_state_samples": 10,
+        "policy_kwargs": {"n_basis": 4},
+    },
+    "train": {"max_episodes": 2},
+    "eval": {"n_episodes": 2},
+}
+
+
+def tiny_study(tmp_path, seeds=(0,), grids=("mass_length", "length", "mass")):
+    study = {
+        "systems": ["pendulum"],
+        "algos": {"pilco": {"variants": ["natural", "pi"], "seeds": list(seeds)}},
+        "eval": {"n_episodes": 2, "seed": 1, "steps": 20, "grids": list(grids)},
+        "overrides": {"pilco": {"pendulum": TINY_PILCO}},
+    }
+    path = tmp_path / "study_tiny.yaml"
+    path.write_text(yaml.safe_dump(study))
+    return path
+
+
+def test_reproduce_end_to_end(tmp_path, capsys):
+    out = tmp_path / "study"
+    main(["reproduce", "--config", str(tiny_study(tmp_path)), "--out", str(out), "--workers", "1"])
+    report = out / "report"
+    for name in ("summary.md", "headline.csv", "metrics.json", "heatmaps_pendulum.png",
+                 "control_area_pendulum.png", "equivariance_pendulum.png", "learning_curves_pendulum.png"):
+        assert (report / name).exists(), name
+    summary = (report / "summary.md").read_text()
+    assert "| pendulum | pilco | pi |" in summary and "| pendulum | pilco | natural |" in summary
+    assert list((report / "tb").iterdir())
+    cell = out / "cells" / "pendulum-pilco-pi-seed0"
+    for name in ("train.json", "model.zip", "eval_mass_length.json", "eval_length.json", "eval_mass.json"):
+        assert (cell / name).exists(), name
+    grid = json.loads((cell / "eval_mass_length.json").read_text())
+    assert grid["shape"] == [11, 11] and len(grid["rows"]) == 121
+    # the report command alone rebuilds it
+    main(["report", str(out), "--no-figures"])
+    assert "S(0.9)" in capsys.readouterr().out
+
+
+def test_resume_does_no_finished_cell_twice(tmp_path, monkeypatch):
+    study = study_config(tiny_study(tmp_path, grids=("length",)))
+    root = tmp_path / "study"
+    prepare_root(root, study)
+    cells = cells_of(study)
+    calls = []
+    real_run = sweep_module.run_cell
+
+    def flaky(cell, study, root_str):
+        calls.append(cell.key)
+        if len(calls) == 2:
+            raise KeyboardInterrupt  # the sweep is killed during its second cell
+        return real_run(cell, study, root_str)
+
+    monkeypatch.setattr(sweep_module, "run_cell", flaky)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(cells, study, root, workers=1)
+    first = root / "cells" / cells[0].key
+    stamp = (first / "train.json").stat().st_mtime_ns
+    calls.clear()
+    monkeypatch.setattr(sweep_module, "run_cell", real_run)
+    done = run_sweep(cells, study, root, workers=1)
+    assert done == [cells[1].key]  # only the unfinished cell
+    assert (first / "train.json").stat().st_mtime_ns == stamp
+    assert run_sweep(cells, study, root, workers=1) == []
+
+
+def test_output_folder_of_another_configuration_is_refused(tmp_path):
+    root = tmp_path / "study"
+    prepare_root(root, study_config(tiny_study(tmp_path)))
+    other = study_config(tiny_study(tmp_path, seeds=(0, 1)))
+    with pytest.raises(ConfigError, match="another configuration"):
+        prepare_root(root, other)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["train", "--algo", "dqn", "--env", "pendulum"], "unknown algorithm 'dqn'"),
+        (["train", "--algo", "pilco", "--env", "acrobot"], "unknown system 'acrobot'"),
+        (["train", "--algo", "pilco", "--env", "pendulum", "--variant", "dr"], "unknown pilco variant 'dr'"),
+        (["train", "--algo", "pilco", "--env", "pendulum", "--set", "model.horizn=3"], r"unknown PiPILCO parameter\(s\) \['horizn'\]"),
+    ],
+)
+def test_bad_names_fail_before_work(tmp_path, args, message):
+    with pytest.raises(SystemExit, match=message):
+        main([*args, "--out", str(tmp_path / "runs")])
+    assert not (tmp_path / "runs" / "cells").exists()
+
+
+def test_grid_outside_valid_range():
+    from benchmarks.grids import make_grid
+
+    with pytest.raises(ValueError, match="valid range"):
+        make_grid("pi_mdp/CartpoleSwingup-v0", "length", low=0.01, high=20.0)
+    with pytest.raises(ValueError, match="unknown grid"):
+        make_grid("pi_mdp/Pendulum-v0", "gravity")
+
+
+def test_study_with_unknown_key(tmp_path):
+    path = tmp_path / "study_bad.yaml"
+    path.write_text(yaml.safe_dump({"systems": ["pendulum"], "algos": {}, "evaluation": {}}))
+    with pytest.raises(ConfigError, match="unknown key"):
+        study_config(path)
+
+
+def test_ray_executor_on_a_local_instance(tmp_path):
+    pytest.importorskip("ray")
+    study = study_config(tiny_study(tmp_path, grids=("length",)))
+    root = tmp_path / "study"
+    prepare_root(root, study)
+    cells = cells_of(study)
+    done = run_sweep(cells, study, root, workers=2, executor="ray")
+    assert sorted(done) == sorted(c.key for c in cells)
+    assert all((root / "cells" / c.key / "eval_length.json").exists() for c in cells)
