@@ -19,7 +19,7 @@ from typing import Any
 
 import yaml
 
-from benchmarks._io import RESULTS_DIR, command_line
+from benchmarks._io import command_line
 from benchmarks.registry import ALGOS, SYSTEMS, VARIANTS, ConfigError, check_choice, study_config
 
 __all__ = ["main"]
@@ -121,7 +121,7 @@ def cmd_reproduce(args: argparse.Namespace) -> None:
     cells = cells_of(study)
     for cell in cells:
         cell_config(cell, study)  # every config resolves before any work starts
-    root = Path(args.out or RESULTS_DIR / name)
+    root = Path(args.out or Path("runs") / name)
     prepare_root(root, study)
     print(f"study {name}: {len(cells)} cells -> {root}", flush=True)
     bar = _progress(len(cells), "cells")
@@ -188,7 +188,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("reproduce", help="the whole paper study (--quick: a few minutes)")
     p.add_argument("--quick", action="store_true")
     p.add_argument("--config", help="a study YAML instead of study_paper/study_quick")
-    p.add_argument("--out", help="study folder (default benchmarks/results/<paper|quick>)")
+    p.add_argument("--out", help="study folder (default runs/<paper|quick>)")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--executor", default="local", choices=["local", "ray"])
     p.add_argument("--address", help="Ray cluster address (default: start a local instance)")
