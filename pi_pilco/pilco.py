@@ -93,7 +93,7 @@ class PiPILCO(BaseAlgorithm):
         cost_target: Any | None = None,
         cost_weight: Any | None = None,
         initial_state_samples: int = 200,
-        checkpoint: bool = True,
+        checkpoint: bool = False,
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
         verbose: int = 0,
