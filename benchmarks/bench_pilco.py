@@ -72,6 +72,7 @@ def run_case(name: str, repeats: int) -> dict[str, Any]:
     model.episode_steps = 100
     model._setup_learn(case["n"], None, True, "bench", False)
     callback = model._init_callback(None)
+    assert model.env is not None
     model._estimate_initial_state(model.env)
     while len(model.inputs) < case["n"]:
         model._run_episode(callback, model._random_action)
@@ -96,7 +97,7 @@ def run_case(name: str, repeats: int) -> dict[str, Any]:
     return {
         "case": name,
         **case,
-        "obs_dim": int(np.prod(env.observation_space.shape)),
+        "obs_dim": model.policy.obs_dim,
         "sparse": model.dynamics.is_sparse,
         "gp_points": int(model.dynamics.moment_params().X.shape[0]),
         "value_and_grad_s_median": float(np.median(times)),

@@ -32,6 +32,7 @@ def best_of(fn: Callable[[], object], repeats: int) -> float:
 
 def per_step_cost(env: gym.Env, steps: int) -> float:
     env.reset(seed=0)
+    assert env.action_space.shape is not None
     action = np.zeros(env.action_space.shape, dtype=np.float32)
 
     def run() -> None:
@@ -48,7 +49,9 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
     parser.add_argument("--out", type=Path, default=RESULTS_DIR / "transform.json")
     args = parser.parse_args(argv)
 
-    spec = pi_mdp.UnitSpec.from_dict(gym.spec("pi_mdp/Pendulum-v0").make().unwrapped.metadata["units"])
+    spec = pi_mdp.UnitSpec.from_dict(
+        gym.spec("pi_mdp/Pendulum-v0").make().unwrapped.metadata["units"]
+    )
     transform = pi_mdp.PiTransform(spec)
     rng = np.random.default_rng(0)
     obs = rng.normal(size=(args.n, 3))

@@ -106,7 +106,7 @@ def evaluate(
         )
     sim: BatchSimulator = SIMULATORS[env_id](contexts, n_episodes, seed)
     sim.reset(init_std)
-    ctx_rows = sim.context_dict_rows() if transform is not None else None
+    ctx_rows = sim.context_dict_rows()
     returns = np.zeros(sim.batch)
     action = np.zeros((sim.batch, len(sim.action_low)))
     for t in range(steps):

@@ -114,7 +114,7 @@ def equivariance_data(
     env_id = SYSTEMS[system]
     pi_model = PiPILCO.load(Path(pi_cells[min(pi_cells)]["folder"]) / "model.zip")
     nat_model = PiPILCO.load(Path(nat_cells[min(nat_cells)]["folder"]) / "model.zip")
-    env = gym.make(env_id).unwrapped
+    env: Any = gym.make(env_id).unwrapped
     transform = PiTransform(env.metadata["units"])
     nominal = env.get_context()
     d = pi_model.policy.obs_dim

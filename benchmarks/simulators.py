@@ -30,6 +30,9 @@ class BatchSimulator:
     #: indices of the velocity entries of the observation (the paper's success test)
     velocity_indices: ClassVar[tuple[int, ...]]
     dt: ClassVar[float]
+    #: natural actuator limits
+    action_low: ClassVar[np.ndarray]
+    action_high: ClassVar[np.ndarray]
 
     def __init__(
         self, contexts: Sequence[Mapping[str, float]], n_episodes: int, seed: int = 0
@@ -73,7 +76,8 @@ class BatchSimulator:
     def step(self, action: np.ndarray) -> None:
         raise NotImplementedError
 
-    def reset(self) -> None:
+    def reset(self, init_std: float = 0.1) -> None:
+        """Start every episode from the shared initial states (swing-up start, std ``init_std``)."""
         raise NotImplementedError
 
 

@@ -39,6 +39,8 @@ def train_pilco(
     :param log_prefix: prefix of the progress lines printed per episode.
     :param tensorboard: write TensorBoard logs under ``folder/tb``.
     """
+    from typing import cast
+
     import gymnasium as gym
     import torch
 
@@ -57,8 +59,8 @@ def train_pilco(
         env = pi_mdp.PiMDPWrapper(env)
     tb = str(folder / "tb") if tensorboard else None
     model = PiPILCO("RBFPolicy", env, seed=seed, tensorboard_log=tb, **cfg["model"])
-    transform = env.transform if variant == "pi" else None
-    nominal = [env.unwrapped.get_context()]
+    transform = cast(pi_mdp.PiMDPWrapper, env).transform if variant == "pi" else None
+    nominal = [cast(Any, env.unwrapped).get_context()]
     ev, tr = cfg["eval"], cfg["train"]
     episodes: list[dict[str, Any]] = []
     train_seconds = 0.0

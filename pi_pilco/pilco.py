@@ -11,7 +11,7 @@ import math
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, TypeVar, cast
 
 import gymnasium as gym
 import numpy as np
@@ -33,6 +33,11 @@ __all__ = ["PiPILCO"]
 
 DTYPE = torch.float64
 SelfPiPILCO = TypeVar("SelfPiPILCO", bound="PiPILCO")
+
+
+def _first_obs(obs: Any) -> np.ndarray:
+    """The observation of the single env of a VecEnv (Box observations: an array)."""
+    return np.asarray(obs)[0]
 
 
 class _NonFiniteObjectiveError(Exception):
@@ -216,7 +221,7 @@ class PiPILCO(BaseAlgorithm):
     def _estimate_initial_state(self, env: VecEnv) -> None:
         # PILCO needs the initial state distribution; sample resets rather than trust a few
         # episode starts (their empirical covariance would be rank-deficient)
-        samples = np.stack([env.reset()[0] for _ in range(self.initial_state_samples)])
+        samples = np.stack([_first_obs(env.reset()) for _ in range(self.initial_state_samples)])
         mean = torch.as_tensor(samples.mean(0), dtype=DTYPE)
         cov = torch.as_tensor(np.cov(samples.T).reshape(len(mean), len(mean)), dtype=DTYPE)
         self.init_mean = mean
@@ -228,7 +233,7 @@ class PiPILCO(BaseAlgorithm):
         """One real episode; adds its transitions to the data. Returns stats, keep-going flag."""
         env = self.env
         assert env is not None
-        obs = env.reset()[0]
+        obs = _first_obs(env.reset())
         model_obs, actions = [obs], []
         env_return, keep_going, steps = 0.0, True, 0
         model_rewards = []
@@ -252,7 +257,7 @@ class PiPILCO(BaseAlgorithm):
                     break
             if not completed:
                 break
-            obs = next_obs[0]
+            obs = _first_obs(next_obs)
             model_obs.append(obs)
             actions.append(action)
             model_rewards.append(float(reward[0]))
@@ -271,7 +276,8 @@ class PiPILCO(BaseAlgorithm):
         return stats, keep_going
 
     def _random_action(self, _obs: np.ndarray) -> np.ndarray:
-        low, high = self.action_space.low, self.action_space.high
+        space = cast(gym.spaces.Box, self.action_space)
+        low, high = space.low, space.high
         return self._np_rng.uniform(low, high)
 
     def _policy_action(self, obs: np.ndarray) -> np.ndarray:

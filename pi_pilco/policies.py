@@ -30,6 +30,9 @@ class PILCOPolicy(BasePolicy):
     :param action_space: a bounded 1-D Box.
     """
 
+    action_mid: torch.Tensor
+    action_half: torch.Tensor
+
     def __init__(self, observation_space: spaces.Box, action_space: spaces.Box) -> None:
         super().__init__(observation_space, action_space, squash_output=False)
         low = torch.as_tensor(action_space.low, dtype=DTYPE)

@@ -40,14 +40,27 @@ def test_reproduce_end_to_end(tmp_path, capsys):
     out = tmp_path / "study"
     main(["reproduce", "--config", str(tiny_study(tmp_path)), "--out", str(out), "--workers", "1"])
     report = out / "report"
-    for name in ("summary.md", "headline.csv", "metrics.json", "heatmaps_pendulum.png",
-                 "control_area_pendulum.png", "equivariance_pendulum.png", "learning_curves_pendulum.png"):
+    for name in (
+        "summary.md",
+        "headline.csv",
+        "metrics.json",
+        "heatmaps_pendulum.png",
+        "control_area_pendulum.png",
+        "equivariance_pendulum.png",
+        "learning_curves_pendulum.png",
+    ):
         assert (report / name).exists(), name
     summary = (report / "summary.md").read_text()
     assert "| pendulum | pilco | pi |" in summary and "| pendulum | pilco | natural |" in summary
     assert list((report / "tb").iterdir())
     cell = out / "cells" / "pendulum-pilco-pi-seed0"
-    for name in ("train.json", "model.zip", "eval_mass_length.json", "eval_length.json", "eval_mass.json"):
+    for name in (
+        "train.json",
+        "model.zip",
+        "eval_mass_length.json",
+        "eval_length.json",
+        "eval_mass.json",
+    ):
         assert (cell / name).exists(), name
     grid = json.loads((cell / "eval_mass_length.json").read_text())
     assert grid["shape"] == [11, 11] and len(grid["rows"]) == 121
@@ -96,8 +109,14 @@ def test_output_folder_of_another_configuration_is_refused(tmp_path):
     [
         (["train", "--algo", "dqn", "--env", "pendulum"], "unknown algorithm 'dqn'"),
         (["train", "--algo", "pilco", "--env", "acrobot"], "unknown system 'acrobot'"),
-        (["train", "--algo", "pilco", "--env", "pendulum", "--variant", "dr"], "unknown pilco variant 'dr'"),
-        (["train", "--algo", "pilco", "--env", "pendulum", "--set", "model.horizn=3"], r"unknown PiPILCO parameter\(s\) \['horizn'\]"),
+        (
+            ["train", "--algo", "pilco", "--env", "pendulum", "--variant", "dr"],
+            "unknown pilco variant 'dr'",
+        ),
+        (
+            ["train", "--algo", "pilco", "--env", "pendulum", "--set", "model.horizn=3"],
+            r"unknown PiPILCO parameter\(s\) \['horizn'\]",
+        ),
     ],
 )
 def test_bad_names_fail_before_work(tmp_path, args, message):

@@ -6,7 +6,12 @@ import pytest
 
 import pi_mdp
 from benchmarks.evaluation import evaluate
-from benchmarks.metrics import bootstrap_ci, controllable_area, controllable_area_curve, generalisation_gap
+from benchmarks.metrics import (
+    bootstrap_ci,
+    controllable_area,
+    controllable_area_curve,
+    generalisation_gap,
+)
 
 
 def test_generalisation_gap():
@@ -45,7 +50,9 @@ def test_batched_evaluation_matches_the_env_step_by_step():
         for ep in range(3):
             env = gym.make("pi_mdp/Pendulum-v0", context=c)
             env.reset(seed=0)
-            start = np.array([np.pi, 0.0]) + 0.1 * np.random.default_rng(0).standard_normal((3, 2))[ep]
+            start = (
+                np.array([np.pi, 0.0]) + 0.1 * np.random.default_rng(0).standard_normal((3, 2))[ep]
+            )
             env.unwrapped.state = start
             obs = env.unwrapped._obs().astype(np.float64)
             total = 0.0
@@ -62,7 +69,14 @@ def test_pi_policy_evaluation_is_equivariant_under_mass():
     def pi_policy(obs_pi):
         return np.clip(-0.05 * obs_pi[:, 1:2] - 0.02 * obs_pi[:, 2:3], -0.04, 0.04)
 
-    res = evaluate(pi_policy, "pi_mdp/Pendulum-v0", [{"m": 1.0}, {"m": 1.5}], n_episodes=4, steps=80, transform=env.transform)
+    res = evaluate(
+        pi_policy,
+        "pi_mdp/Pendulum-v0",
+        [{"m": 1.0}, {"m": 1.5}],
+        n_episodes=4,
+        steps=80,
+        transform=env.transform,
+    )
     np.testing.assert_allclose(res.returns[0], res.returns[1], rtol=1e-9)
 
 

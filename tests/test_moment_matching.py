@@ -280,8 +280,9 @@ def _gp_grad_inputs(with_iK: bool, seed: int):
     inputs = tuple(t.clone().requires_grad_() for t in inputs)
 
     def fn(m, L, beta, ell, sf2, X, iK=None, analytic_grad=True):
-        return gp_moment_match(GPMomentParams(X, beta, iK, ell, sf2), m, _S_from_L(L),
-                               analytic_grad=analytic_grad)
+        return gp_moment_match(
+            GPMomentParams(X, beta, iK, ell, sf2), m, _S_from_L(L), analytic_grad=analytic_grad
+        )
 
     return fn, inputs
 
@@ -333,8 +334,9 @@ def test_gradcheck_sin_and_cost() -> None:
     m = torch.randn(2, generator=g, dtype=DT).requires_grad_()
     L = (0.5 * torch.randn(2, 2, generator=g, dtype=DT)).requires_grad_()
     u_max = torch.tensor([1.0, 2.0], dtype=DT, requires_grad=True)
-    assert torch.autograd.gradcheck(lambda m, L, u: sin_moment_match(u, m, _S_from_L(L)),
-                                    (m, L, u_max))
+    assert torch.autograd.gradcheck(
+        lambda m, L, u: sin_moment_match(u, m, _S_from_L(L)), (m, L, u_max)
+    )
     z = torch.tensor([0.1, -0.2], dtype=DT, requires_grad=True)
     W = torch.tensor([[1.0, 0.3], [0.3, 0.5]], dtype=DT)
     assert torch.autograd.gradcheck(
@@ -353,8 +355,15 @@ def _rollout_problem():
 
     def total_cost(Xp, beta, ell, checkpoint: bool) -> torch.Tensor:
         pol = GPMomentParams(Xp, beta, None, ell, rbf.signal_variance)
-        _, _, c = rollout(m0, S0, _policy(pol, u_max), _dynamics(dyn), 3,
-                          cost=lambda m, S: saturating_cost(m, S, z, W), checkpoint=checkpoint)
+        _, _, c = rollout(
+            m0,
+            S0,
+            _policy(pol, u_max),
+            _dynamics(dyn),
+            3,
+            cost=lambda m, S: saturating_cost(m, S, z, W),
+            checkpoint=checkpoint,
+        )
         assert c is not None
         return c.sum()
 
@@ -390,8 +399,14 @@ def test_rollout_shapes_symmetry_psd() -> None:
     W, z = torch.eye(3, dtype=DT), torch.ones(3, dtype=DT)
     with torch.no_grad():
         means, covs, c = rollout(m0, S0, _policy(rbf, u_max), _dynamics(dyn), 6)
-        _, _, costs = rollout(m0, S0, _policy(rbf, u_max), _dynamics(dyn), 6,
-                              cost=lambda m, S: saturating_cost(m, S, z, W))
+        _, _, costs = rollout(
+            m0,
+            S0,
+            _policy(rbf, u_max),
+            _dynamics(dyn),
+            6,
+            cost=lambda m, S: saturating_cost(m, S, z, W),
+        )
     assert means.shape == (7, 3) and covs.shape == (7, 3, 3) and c is None
     assert costs is not None and costs.shape == (6,)
     for t in range(6):  # the cost of the state after each step
@@ -403,8 +418,9 @@ def test_rollout_shapes_symmetry_psd() -> None:
         M, V, C = gp_moment_match(p, torch.zeros(D, dtype=DT), _rand_cov(D, 0.5, _gen(82)))
         assert M.shape == (E,) and V.shape == (E, E) and C.shape == (D, E)
         assert torch.equal(V, V.T) and float(torch.linalg.eigvalsh(V).min()) > -1e-12
-    _, Vs, _ = sin_moment_match(u_max, torch.tensor([0.3, 2.0], dtype=DT),
-                                torch.tensor([[2.0, 1.9], [1.9, 2.0]], dtype=DT))
+    _, Vs, _ = sin_moment_match(
+        u_max, torch.tensor([0.3, 2.0], dtype=DT), torch.tensor([[2.0, 1.9], [1.9, 2.0]], dtype=DT)
+    )
     assert float(torch.linalg.eigvalsh(Vs).min()) > -1e-12
 
 
@@ -440,8 +456,9 @@ def test_no_n_n_D_tensor() -> None:
         print((after - before) / 1024)
         """
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=120, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
+    )
     assert float(out.stdout.strip()) < 300.0, out.stdout  # MiB
 
 
@@ -477,8 +494,8 @@ def _naive(p: GPMomentParams, m: torch.Tensor, S: torch.Tensor):
                     ka = p.signal_variance[a] * torch.exp(-0.5 * nu_i @ Lam_inv[a] @ nu_i)
                     kb = p.signal_variance[b] * torch.exp(-0.5 * nu_j @ Lam_inv[b] @ nu_j)
                     zij = Lam_inv[a] @ nu_i + Lam_inv[b] @ nu_j
-                    Q[i, j] = ka * kb / torch.sqrt(torch.det(R)) * torch.exp(
-                        0.5 * zij @ iR @ S @ zij
+                    Q[i, j] = (
+                        ka * kb / torch.sqrt(torch.det(R)) * torch.exp(0.5 * zij @ iR @ S @ zij)
                     )
             V[a, b] = p.beta[a] @ Q @ p.beta[b]
             if a == b and p.iK is not None:

@@ -15,7 +15,9 @@ import pi_mdp
 from pi_pilco import ModelFileError, PiPILCO
 from pi_pilco.moment_matching import saturating_cost
 
-FAST = dict(horizon=5, action_repeat=2, policy_iterations=3, gp_iterations=5, initial_state_samples=20)
+FAST = dict(
+    horizon=5, action_repeat=2, policy_iterations=3, gp_iterations=5, initial_state_samples=20
+)
 STEPS = 30  # 1 random + 2 learned episodes of 10 env steps
 
 
@@ -25,7 +27,13 @@ def pendulum(pi: bool = True):
 
 
 def small_model(env, seed=0, policy="RBFPolicy", **kwargs):
-    return PiPILCO(policy, env, seed=seed, policy_kwargs={"n_basis": 5} if policy == "RBFPolicy" else None, **{**FAST, **kwargs})
+    return PiPILCO(
+        policy,
+        env,
+        seed=seed,
+        policy_kwargs={"n_basis": 5} if policy == "RBFPolicy" else None,
+        **{**FAST, **kwargs},
+    )
 
 
 @pytest.mark.parametrize("pi", [True, False])
@@ -52,7 +60,10 @@ def test_cost_is_taken_in_natural_units_on_a_pi_env():
     k = torch.as_tensor(transform.observation_scale(ctx))
     natural_mean = transform.observation_from_pi(m_pi, ctx)
     expected = saturating_cost(
-        natural_mean, S_pi / torch.outer(k, k), torch.tensor(env.unwrapped.reward_target), torch.tensor(env.unwrapped.reward_weight)
+        natural_mean,
+        S_pi / torch.outer(k, k),
+        torch.tensor(env.unwrapped.reward_target),
+        torch.tensor(env.unwrapped.reward_weight),
     )
     torch.testing.assert_close(model.cost.expected_cost(m_pi, S_pi), expected)
     assert model.cost.transform is transform
@@ -62,7 +73,14 @@ def test_deterministic():
     runs = []
     for _ in range(2):
         model = small_model(pendulum(), seed=3).learn(STEPS)
-        runs.append((model.history, [p.detach().clone() for p in model.policy.parameters()], model.inputs.copy()))
+        runs.append(
+            (
+                model.history,
+                [p.detach().clone() for p in model.policy.parameters()],
+                model.inputs.copy(),
+            )
+        )
+
     def untimed(history):
         return [{k: v for k, v in h.items() if not k.endswith("seconds")} for h in history]
 
@@ -174,7 +192,7 @@ def test_callback_stops_training_early():
 def test_progress_bar_and_evaluate_policy():
     env = pendulum()
     model = small_model(env).learn(STEPS, progress_bar=True)
-    mean, std = evaluate_policy(model, env, n_eval_episodes=2)
+    mean, _ = evaluate_policy(model, env, n_eval_episodes=2)
     assert np.isfinite(mean) and 0 <= mean <= 200
 
 

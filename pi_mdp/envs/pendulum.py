@@ -38,7 +38,7 @@ def pendulum_step(
     :param l: pole length (m).
     :param g: gravity (m/s^2).
     :param dt: time step (s).
-    :param max_speed: clip on the absolute angular velocity (rad/s) as in Gymnasium, or None for no clip.
+    :param max_speed: clip on the absolute angular velocity (rad/s) as in Gymnasium, or None.
     :return: the new angle (wrapped to [-pi, pi)) and angular velocity.
     """
     new_theta_dot = (
