@@ -118,7 +118,11 @@ def cmd_reproduce(args: argparse.Namespace) -> None:
 
     name = "quick" if args.quick else "paper"
     study = study_config(args.config or name)
-    cells = cells_of(study)
+    bad = [pair for pair in args.only if "=" not in pair]
+    if bad:
+        raise ConfigError(f"--only expects FIELD=VALUE pairs, got {bad}")
+    only = dict(pair.split("=", 1) for pair in args.only)
+    cells = cells_of(study, only)
     for cell in cells:
         cell_config(cell, study)  # every config resolves before any work starts
     root = Path(args.out or Path("runs") / name)
@@ -192,6 +196,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--executor", default="local", choices=["local", "ray"])
     p.add_argument("--address", help="Ray cluster address (default: start a local instance)")
+    p.add_argument(
+        "--only",
+        nargs="+",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="run a subset of the cells, e.g. --only algo=pilco system=pendulum",
+    )
     p.set_defaults(func=cmd_reproduce)
     return parser
 

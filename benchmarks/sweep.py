@@ -41,15 +41,24 @@ class Cell:
         return SYSTEMS[self.system]
 
 
-def cells_of(study: dict[str, Any]) -> list[Cell]:
-    """All cells of a study config, in a deterministic order."""
+def cells_of(study: dict[str, Any], only: dict[str, str] | None = None) -> list[Cell]:
+    """All cells of a study config, in a deterministic order (seed-major, so that an
+    interrupted study has whole seeds of every algorithm).
+
+    :param study: the study config.
+    :param only: keep the cells whose fields equal these (``{"algo": "pilco"}``).
+    """
     cells = []
     for system in study["systems"]:
         for algo, spec in study["algos"].items():
             for seed in spec["seeds"]:
                 for variant in spec["variants"]:
                     cells.append(Cell(system, algo, variant, int(seed)))
-    return sorted(cells)
+    for key, value in (only or {}).items():
+        if key not in ("system", "algo", "variant", "seed"):
+            raise ConfigError(f"--only takes system, algo, variant or seed; got {key!r}")
+        cells = [c for c in cells if str(getattr(c, key)) == value]
+    return sorted(cells, key=lambda c: (c.seed, c.system, c.algo, c.variant))
 
 
 def cell_config(cell: Cell, study: dict[str, Any]) -> dict[str, Any]:
@@ -148,6 +157,12 @@ def run_cell(cell: Cell, study: dict[str, Any], root: str) -> str:
     folder = Path(root) / "cells" / cell.key
     folder.mkdir(parents=True, exist_ok=True)
     cfg = cell_config(cell, study)
+    record = folder / "train.json"
+    if record.exists() and json.loads(record.read_text()).get("config") != cfg:
+        raise ConfigError(
+            f"{folder} was trained with another config than configs/{cell.algo}_{cell.system}"
+            ".yaml now gives; move it away to retrain"
+        )
     prefix = f"[{cell.key}] "
     if cell.algo == "pilco":
         from benchmarks.train import train_pilco
