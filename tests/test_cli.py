@@ -150,3 +150,23 @@ def test_ray_executor_on_a_local_instance(tmp_path):
     done = run_sweep(cells, study, root, workers=2, executor="ray")
     assert sorted(done) == sorted(c.key for c in cells)
     assert all((root / "cells" / c.key / "eval_length.json").exists() for c in cells)
+
+
+def test_only_filters_cells_and_rejects_unknown_fields(tmp_path):
+    study = study_config(tiny_study(tmp_path, seeds=(0, 1)))
+    cells = cells_of(study, {"variant": "pi", "seed": "1"})
+    assert [c.key for c in cells] == ["pendulum-pilco-pi-seed1"]
+    with pytest.raises(ConfigError, match="--only takes"):
+        cells_of(study, {"colour": "red"})
+
+
+def test_a_cell_trained_with_another_config_is_refused(tmp_path):
+    study = study_config(tiny_study(tmp_path, grids=("length",)))
+    root = tmp_path / "study"
+    prepare_root(root, study)
+    cell = cells_of(study)[0]
+    sweep_module.run_cell(cell, study, str(root))
+    changed = json.loads(json.dumps(study))
+    changed["overrides"]["pilco"]["pendulum"]["model"]["horizon"] = 6
+    with pytest.raises(ConfigError, match="another config"):
+        sweep_module.run_cell(cell, changed, str(root))
