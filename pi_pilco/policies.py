@@ -82,17 +82,27 @@ class RBFPolicy(PILCOPolicy):
 
     :param observation_space: a 1-D Box.
     :param action_space: a bounded 1-D Box.
-    :param n_basis: number of basis functions (PILCO: 20 for the pendulum, 10 for the cart-pole
-        in MATLAB; 30 is a common choice with Gymnasium's pendulum).
+    :param n_basis: number of basis functions (30 is a common choice with Gymnasium's pendulum).
+    :param min_lengthscale: floor on the initial lengthscales and on the spread of the initial
+        centres, in the policy's input units (MATLAB PILCO starts from lengthscales ~1). The
+        default 0 keeps the data's own spread, which makes natural and Π initialisations
+        equivalent.
     """
 
     def __init__(
-        self, observation_space: spaces.Box, action_space: spaces.Box, n_basis: int = 30
+        self,
+        observation_space: spaces.Box,
+        action_space: spaces.Box,
+        n_basis: int = 30,
+        min_lengthscale: float = 0.0,
     ) -> None:
         super().__init__(observation_space, action_space)
         if n_basis < 1:
             raise ValueError(f"n_basis must be >= 1, got {n_basis}")
+        if not min_lengthscale >= 0:
+            raise ValueError(f"min_lengthscale must be >= 0, got {min_lengthscale}")
         self.n_basis = n_basis
+        self.min_lengthscale = float(min_lengthscale)
         D, F = self.obs_dim, self.action_dim
         self.centers = nn.Parameter(torch.zeros(n_basis, D, dtype=DTYPE))
         self.weights = nn.Parameter(torch.zeros(F, n_basis, dtype=DTYPE))
@@ -122,10 +132,12 @@ class RBFPolicy(PILCOPolicy):
     def initialise(self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator) -> None:
         """Centres drawn around the data, lengthscales of the data's spread, small weights.
 
-        Everything is expressed relative to the data's mean and std, so PILCO on natural
-        observations and Π-PILCO on Π observations start from equivalent policies.
+        The spread is floored at ``min_lengthscale``: after a random episode the data cover
+        little of the state space (a hanging pole barely changes cos θ), and basis functions
+        that narrow leave the policy blind where the swing-up must end.
         """
         D, F, N = self.obs_dim, self.action_dim, self.n_basis
+        std = std.clamp_min(self.min_lengthscale)
         with torch.no_grad():
             noise = torch.randn(N, D, generator=generator, dtype=DTYPE)
             self.centers.copy_(mean + std * noise)
