@@ -1,0 +1,323 @@
+"""Model-free baselines of the generalisation study (DESIGN §5): SB3 SAC, TD3 and PPO.
+
+Variants: ``natural`` (the env as it is), ``pi`` (the same env behind
+:class:`~pi_mdp.PiMDPWrapper`, same per-step reward) and ``dr`` (natural env whose context is
+resampled at every reset over the evaluation grid's box: the strong baseline). Hyperparameters
+live in ``benchmarks/configs/{algo}_{system}.yaml``; see :func:`parse_config` for the keys.
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+import math
+import os
+import re
+import time
+from collections.abc import Mapping
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import yaml
+from stable_baselines3 import PPO, SAC, TD3
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+from stable_baselines3.common.vec_env import DummyVecEnv
+from torch import nn
+
+import pi_mdp  # noqa: F401  (registers the envs)
+from benchmarks._io import write_json_atomic
+from pi_mdp import PiMDPWrapper
+
+__all__ = [
+    "ALGOS",
+    "VARIANTS",
+    "ContextRandomization",
+    "default_dr_box",
+    "load_config",
+    "load_sb3",
+    "make_env",
+    "parse_config",
+    "train_sb3",
+]
+
+ALGOS: dict[str, type[BaseAlgorithm]] = {"sac": SAC, "td3": TD3, "ppo": PPO}
+VARIANTS = ("natural", "pi", "dr")
+CONFIGS = Path(__file__).resolve().parent / "configs"
+SYSTEMS = {"pi_mdp/Pendulum-v0": "pendulum", "pi_mdp/CartpoleSwingup-v0": "cartpole"}
+#: The pole's mass and length in each env: the two axes of the evaluation grid.
+GRID_NAMES = {
+    "pi_mdp/Pendulum-v0": ("m", "l"),
+    "pi_mdp/CartpoleSwingup-v0": ("pole_mass", "pole_length"),
+}
+GRID_MULTIPLIERS = (0.5, 1.5)
+_ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
+_POLICY_KWARGS = ("net_arch", "log_std_init", "activation_fn", "ortho_init", "n_critics")
+_META_KEYS = ("n_timesteps", "policy", "n_envs", "noise_type", "noise_std")
+# constructor parameters train_sb3 sets itself (or that YAML cannot express)
+_SET_HERE = {"self", "policy", "env", "seed", "tensorboard_log", "action_noise"}
+_SET_HERE |= {"_init_setup_model", "replay_buffer_class", "rollout_buffer_class"}
+
+
+def default_dr_box(env: gym.Env[Any, Any]) -> dict[str, tuple[float, float]]:
+    """The evaluation grid's box: pole mass and length times [0.5, 1.5] of their nominal values.
+
+    :param env: the (possibly wrapped) contextual env made from a registered id.
+    """
+    inner = env.unwrapped
+    names = GRID_NAMES.get(inner.spec.id if inner.spec else "")
+    if names is None:
+        raise ValueError(f"no default context box for {inner}; pass dr_box explicitly")
+    lo, hi = GRID_MULTIPLIERS
+    nominal: dict[str, float] = getattr(inner, "nominal_context")  # noqa: B009
+    return {n: (lo * nominal[n], hi * nominal[n]) for n in names}
+
+
+class ContextRandomization(gym.Wrapper[Any, Any, Any, Any]):
+    """Domain randomisation: a new context at every reset, uniform over a box.
+
+    Uniform (not log-uniform) because the evaluation grid is evenly spaced in the multipliers
+    and the controllable area weighs the box uniformly: training and evaluation measures match.
+    Draws come from the wrapper's own generator, seeded at ``reset(seed=s)`` from a child of
+    ``SeedSequence(s)`` (independent of the inner env's start-state stream). A context given in
+    ``reset(options={"context": ...})`` overrides the draw for the names it holds.
+
+    :param env: a contextual env (accepts ``reset(options={"context": {...}})``).
+    :param box: name -> (low, high) in natural units; default :func:`default_dr_box`.
+    :raises ValueError: for names the env has no context for, or invalid ranges.
+    """
+
+    def __init__(
+        self, env: gym.Env[Any, Any], box: Mapping[str, tuple[float, float]] | None = None
+    ) -> None:
+        super().__init__(env)
+        inner = env.unwrapped
+        valid: dict[str, tuple[float, float]] = dict(getattr(inner, "context_range", {}))
+        box = default_dr_box(env) if box is None else box
+        self.box: dict[str, tuple[float, float]] = {}
+        for name, bounds in box.items():
+            if name not in valid:
+                raise ValueError(f"unknown context name {name!r}; valid names: {sorted(valid)}")
+            low, high = (float(b) for b in bounds)
+            vmin, vmax = valid[name]
+            if not (math.isfinite(low) and math.isfinite(high) and vmin <= low <= high <= vmax):
+                raise ValueError(
+                    f"bad range for {name!r}: [{low}, {high}] must be finite, "
+                    f"ordered and inside [{vmin}, {vmax}]"
+                )
+            self.box[name] = (low, high)
+        self.context_rng = np.random.default_rng()
+        self.context: dict[str, float] = {}
+
+    def sample_context(self) -> dict[str, float]:
+        """Draw one context from :attr:`box` with :attr:`context_rng`."""
+        return {n: float(self.context_rng.uniform(lo, hi)) for n, (lo, hi) in self.box.items()}
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
+        """Draw a context and reset the inner env with it."""
+        if seed is not None:
+            self.context_rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
+        options = dict(options or {})
+        self.context = {**self.sample_context(), **(options.get("context") or {})}
+        options["context"] = self.context
+        return self.env.reset(seed=seed, options=options)
+
+
+def make_env(
+    env_id: str,
+    variant: str,
+    seed: int,
+    dr_box: dict[str, tuple[float, float]] | None = None,
+    monitor_file: str | Path | None = None,
+) -> gym.Env[Any, Any]:
+    """``gym.make(env_id)`` for a variant, inside SB3's :class:`Monitor`, seeded.
+
+    :param env_id: a registered id, e.g. ``"pi_mdp/Pendulum-v0"``.
+    :param variant: ``"natural"``, ``"pi"`` (``Monitor(PiMDPWrapper(env))``; its action box is
+        fixed at the nominal context) or ``"dr"`` (``Monitor(ContextRandomization(env))``).
+    :param seed: seeds the env's first reset and its action space.
+    :param dr_box: the ``dr`` context box (name -> (low, high)); default the evaluation box.
+    :param monitor_file: where the Monitor writes its CSV (``<file>.monitor.csv``), or None.
+    """
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown variant {variant!r}; choose from {VARIANTS}")
+    if dr_box is not None and variant != "dr":
+        raise ValueError(f"dr_box is only used by the 'dr' variant, not {variant!r}")
+    env: gym.Env[Any, Any] = gym.make(env_id)
+    if variant == "pi":
+        env = PiMDPWrapper(env)
+    elif variant == "dr":
+        env = ContextRandomization(env, dr_box)
+    env = Monitor(env, filename=None if monitor_file is None else str(monitor_file))
+    env.reset(seed=seed)
+    env.action_space.seed(seed)
+    return env
+
+
+class _Loader(yaml.SafeLoader):
+    """Safe YAML that also reads ``1e-3`` as a float (YAML 1.2), as rl-zoo's configs write it."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^[-+]?\.(inf|Inf|INF)$|^\.(nan|NaN)$"),
+    list("-+0123456789."),
+)
+
+
+def load_config(algo: str, env_id: str) -> dict[str, Any]:
+    """Read ``configs/{algo}_{system}.yaml`` for an env id (system: pendulum or cartpole)."""
+    path = CONFIGS / f"{algo}_{SYSTEMS.get(env_id, env_id)}.yaml"
+    if not path.exists():
+        raise FileNotFoundError(f"no config {path.name} in {CONFIGS}")
+    return dict(yaml.load(path.read_text(), Loader=_Loader))
+
+
+def _policy_kwargs(raw: Any) -> dict[str, Any]:
+    if not isinstance(raw, Mapping):
+        raise ValueError(f"policy_kwargs must be a YAML mapping (never a code string), got {raw!r}")
+    out: dict[str, Any] = {}
+    for key, value in raw.items():
+        if key not in _POLICY_KWARGS:
+            raise ValueError(f"unsupported policy_kwargs key {key!r}; supported: {_POLICY_KWARGS}")
+        if key == "activation_fn":
+            if value not in _ACTIVATIONS:
+                raise ValueError(f"activation_fn {value!r} not in {sorted(_ACTIVATIONS)}")
+            value = _ACTIVATIONS[value]
+        elif key == "net_arch":
+            sizes = value.values() if isinstance(value, Mapping) else [value]
+            if not all(isinstance(s, list) and all(isinstance(n, int) for n in s) for s in sizes):
+                raise ValueError(f"net_arch must be a list of ints (or pi/qf/vf lists): {value!r}")
+            value = dict(value) if isinstance(value, Mapping) else list(value)
+        elif key == "log_std_init":
+            value = float(value)
+        out[key] = value
+    return out
+
+
+def parse_config(
+    algo: str, config: Mapping[str, Any], n_actions: int = 1
+) -> tuple[int, str, int, dict[str, Any]]:
+    """Check a config and split it into ``(n_timesteps, policy, n_envs, constructor kwargs)``.
+
+    Keys: ``n_timesteps``, ``policy`` (required), ``n_envs`` (default 1), ``noise_type``
+    (``normal`` or ``ornstein-uhlenbeck``) with ``noise_std`` (off-policy only), and any SB3
+    constructor parameter; ``policy_kwargs`` as a mapping of :data:`_POLICY_KWARGS`.
+
+    :param n_actions: the action dimension (for the action noise).
+    :raises ValueError: for an unknown algorithm, a missing or unknown key (naming it and the
+        valid parameters), or a malformed value.
+    """
+    if algo not in ALGOS:
+        raise ValueError(f"unknown algo {algo!r}; choose from {sorted(ALGOS)}")
+    cls = ALGOS[algo]
+    valid = [p for p in inspect.signature(cls.__init__).parameters if p not in _SET_HERE]
+    for key in config:
+        if key not in valid and key not in _META_KEYS:
+            raise ValueError(
+                f"unknown config key {key!r} for {cls.__name__}; valid keys: "
+                f"{list(_META_KEYS)} and the {cls.__name__} parameters {valid}"
+            )
+    for key in ("n_timesteps", "policy"):
+        if key not in config:
+            raise ValueError(f"config lacks the required key {key!r}")
+    kwargs = {k: v for k, v in config.items() if k not in _META_KEYS}
+    for key, value in kwargs.items():
+        if isinstance(value, str) and re.fullmatch(r"[-+]?[\d.]+([eE][-+]?\d+)?", value):
+            raise ValueError(f"config {key}={value!r} is a string; write it as a number")
+    if "policy_kwargs" in kwargs:
+        kwargs["policy_kwargs"] = _policy_kwargs(kwargs["policy_kwargs"])
+    if isinstance(kwargs.get("train_freq"), list):
+        kwargs["train_freq"] = tuple(kwargs["train_freq"])
+    n_envs = int(config.get("n_envs", 1))
+    if "noise_type" in config:
+        if algo == "ppo":
+            raise ValueError("noise_type is for off-policy algorithms (sac, td3), not ppo")
+        noises = {"normal": NormalActionNoise, "ornstein-uhlenbeck": OrnsteinUhlenbeckActionNoise}
+        if config["noise_type"] not in noises:
+            raise ValueError(f"noise_type {config['noise_type']!r} not in {sorted(noises)}")
+        std = float(config.get("noise_std", 0.1))  # in SB3's [-1, 1]-rescaled action units
+        kwargs["action_noise"] = noises[config["noise_type"]](
+            np.zeros(n_actions), np.full(n_actions, std)
+        )
+    elif "noise_std" in config:
+        raise ValueError("noise_std needs noise_type")
+    n_timesteps = int(config["n_timesteps"])
+    if n_timesteps <= 0 or n_envs <= 0:
+        raise ValueError(f"n_timesteps and n_envs must be positive: {n_timesteps}, {n_envs}")
+    return n_timesteps, str(config["policy"]), n_envs, kwargs
+
+
+def train_sb3(
+    algo: str,
+    env_id: str,
+    variant: str,
+    seed: int,
+    config: dict[str, Any],
+    folder: Path,
+    progress_bar: bool = False,
+    dr_box: dict[str, tuple[float, float]] | None = None,
+) -> BaseAlgorithm:
+    """Train one baseline; write ``model.zip``, ``tb/``, ``monitor_*.monitor.csv`` and
+    ``train.json`` (last, atomically: its presence marks a finished run) into ``folder``.
+
+    :param algo: ``"sac"``, ``"td3"`` or ``"ppo"``. :param env_id: a registered env id.
+    :param variant: one of :data:`VARIANTS`. :param seed: model seed; env ``i`` gets ``seed + i``.
+    :param config: hyperparameters (see :func:`parse_config`), checked before anything runs.
+    :param folder: the run folder (created). :param progress_bar: show SB3's progress bar.
+    :param dr_box: the context box of the ``dr`` variant (default: the evaluation box).
+    """
+    n_timesteps, policy, n_envs, kwargs = parse_config(algo, config)
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown variant {variant!r}; choose from {VARIANTS}")
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    make = partial(make_env, env_id, variant)
+    venv = DummyVecEnv(
+        [partial(make, seed + i, dr_box, folder / f"monitor_{i}") for i in range(n_envs)]
+    )
+    _, _, _, kwargs = parse_config(algo, config, n_actions=gym.spaces.flatdim(venv.action_space))
+    kwargs = {"verbose": 0, "device": "cpu", **kwargs}
+    model = ALGOS[algo](policy, venv, seed=seed, tensorboard_log=str(folder / "tb"), **kwargs)
+    start = time.perf_counter()
+    model.learn(n_timesteps, tb_log_name=algo, progress_bar=progress_bar)
+    wall = time.perf_counter() - start
+    tmp = folder / ".model.tmp.zip"
+    model.save(tmp)
+    os.replace(tmp, folder / "model.zip")
+    rewards = [ep["r"] for ep in model.ep_info_buffer or []]
+    n_episodes = sum(len(e.get_episode_rewards()) for e in venv.envs if isinstance(e, Monitor))
+    box = venv.envs[0].get_wrapper_attr("box") if variant == "dr" else None
+    venv.close()
+    write_json_atomic(
+        folder / "train.json",
+        {
+            "algo": algo,
+            "env_id": env_id,
+            "variant": variant,
+            "seed": seed,
+            "config": json.loads(json.dumps(config, default=str)),
+            "n_envs": n_envs,
+            "dr_box": box,
+            "n_timesteps": n_timesteps,
+            "timesteps_done": int(model.num_timesteps),
+            "wall_seconds": wall,
+            "n_episodes": n_episodes,
+            "final_mean_return": float(np.mean(rewards)) if rewards else None,
+            "final_mean_return_episodes": len(rewards),
+        },
+    )
+    return model
+
+
+def load_sb3(algo: str, folder: Path) -> BaseAlgorithm:
+    """Load ``folder/model.zip`` (no env needed) for evaluation, on the CPU."""
+    if algo not in ALGOS:
+        raise ValueError(f"unknown algo {algo!r}; choose from {sorted(ALGOS)}")
+    return ALGOS[algo].load(Path(folder) / "model.zip", device="cpu")
