@@ -14,6 +14,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from benchmarks.report import TAUS, Group
+from benchmarks.train import ENV_DT
 
 __all__ = ["all_figures", "equivariance_data"]
 
@@ -167,6 +168,27 @@ def equivariance(data: dict[str, Any], system: str) -> Any:
     return fig
 
 
+def _monitor_curve(folder: Path, dt: float) -> tuple[list[float], list[float]]:
+    """Episode returns of SB3's Monitor files against cumulative interaction seconds (all
+    parallel envs together, in the order the episodes ended)."""
+    import csv
+
+    episodes = []
+    for path in sorted(folder.glob("*monitor.csv")):
+        with open(path) as fh:
+            next(fh)  # Monitor's JSON header line
+            episodes += [
+                (float(row["t"]), float(row["r"]), int(row["l"])) for row in csv.DictReader(fh)
+            ]
+    episodes.sort()
+    steps = np.cumsum([length for _, _, length in episodes])
+    # a moving average over 10 episodes: single episodes are noisy
+    returns = np.array([r for _, r, _ in episodes])
+    if len(returns) >= 10:
+        returns = np.convolve(returns, np.ones(10) / 10, mode="same")
+    return (steps * dt).tolist(), returns.tolist()
+
+
 def learning_curves(groups: dict[Group, dict[int, dict[str, Any]]], system: str) -> Any:
     """Return per training episode against seconds of interaction (PILCO: the strict-success
     evaluation return at the nominal context; SB3: Monitor episode returns)."""
@@ -176,13 +198,14 @@ def learning_curves(groups: dict[Group, dict[int, dict[str, Any]]], system: str)
             continue
         for k, (_seed, data) in enumerate(sorted(seeds.items())):
             train = data["train"]
-            hist = train.get("history") or []
-            if algo == "pilco" and hist:
-                t = [h["timesteps"] * 0.05 for h in hist if "mean_return" in h]
-                r = [h["mean_return"] for h in hist if "mean_return" in h]
-            elif "curve" in train:
-                t, r = train["curve"]["seconds"], train["curve"]["returns"]
+            dt = ENV_DT[train["env_id"]]
+            if algo == "pilco":
+                hist = [h for h in train.get("history", []) if "mean_return" in h]
+                t = [h["timesteps"] * dt for h in hist]
+                r = [h["mean_return"] for h in hist]
             else:
+                t, r = _monitor_curve(Path(data["folder"]), dt)
+            if not t:
                 continue
             ax.plot(
                 t,
