@@ -182,10 +182,10 @@ def _monitor_curve(folder: Path, dt: float) -> tuple[list[float], list[float]]:
             ]
     episodes.sort()
     steps = np.cumsum([length for _, _, length in episodes])
-    # a moving average over 10 episodes: single episodes are noisy
     returns = np.array([r for _, r, _ in episodes])
-    if len(returns) >= 10:
-        returns = np.convolve(returns, np.ones(10) / 10, mode="same")
+    if len(returns) >= 10:  # trailing mean of 10 episodes, plotted where its window ends
+        returns = np.convolve(returns, np.ones(10) / 10, mode="valid")
+        steps = steps[9:]
     return (steps * dt).tolist(), returns.tolist()
 
 
