@@ -88,11 +88,12 @@ def run_case(name: str, repeats: int) -> dict[str, Any]:
         return float(loss.detach())
 
     value_and_grad()  # warm-up: allocator, caches
-    times = []
+    times, cpu_times = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         value_and_grad()
         times.append(time.perf_counter() - start)
+        cpu_times.append(time.process_time() - cpu_start)
     peak_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return {
         "case": name,
@@ -102,6 +103,8 @@ def run_case(name: str, repeats: int) -> dict[str, Any]:
         "gp_points": int(model.dynamics.moment_params().X.shape[0]),
         "value_and_grad_s_median": float(np.median(times)),
         "value_and_grad_s_min": float(np.min(times)),
+        # CPU time of this single-threaded process: less disturbed by other work on the machine
+        "value_and_grad_cpu_s_median": float(np.median(cpu_times)),
         "repeats": repeats,
         "peak_rss_gib": peak_kib / 2**20,
     }
@@ -141,7 +144,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         row["goal_s"] = GOALS_S.get(name)
         results.append(row)
         print(
-            f"{name:24s} {row['value_and_grad_s_median']:7.3f} s  "
+            f"{name:24s} {row['value_and_grad_s_median']:7.3f} s wall "
+            f"{row['value_and_grad_cpu_s_median']:7.3f} s cpu  "
             f"peak {row['peak_rss_gib']:.2f} GiB  (goal {row['goal_s']})",
             flush=True,
         )
