@@ -145,6 +145,16 @@ class PiTransform:
     # ------------------------------------------------------------------ context handling
 
     @property
+    def observation_exponents(self) -> np.ndarray:
+        """Exponents ``(d_obs, k)`` of the context in each observation's Π-group (float)."""
+        return self._obs_exp.copy()
+
+    @property
+    def action_exponents(self) -> np.ndarray:
+        """Exponents ``(d_act, k)`` of the context in each action's Π-group (float)."""
+        return self._act_exp.copy()
+
+    @property
     def basis(self) -> PiBasis:
         """The Buckingham-Π basis behind the transform."""
         return self.spec.basis

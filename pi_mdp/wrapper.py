@@ -97,7 +97,7 @@ class PiMDPWrapper(
             bounds.max(axis=0).astype(np.float32),
             dtype=np.float32,
         )
-        context_free = np.abs(self.transform._obs_exp).sum(axis=1) == 0
+        context_free = ~self.transform.observation_exponents.any(axis=1)
         low = np.where(context_free, self._natural_obs_space.low, -np.inf)
         high = np.where(context_free, self._natural_obs_space.high, np.inf)
         n_groups = len(self.transform.basis.context_groups) if context_groups_in_observation else 0
