@@ -2,8 +2,11 @@
 
 Pure-torch, differentiable ports of pilcoV0.9's ``gp0.m`` (GP at a Gaussian input), ``gSin.m``
 (sine squashing), ``lossSat.m`` (saturating cost) and ``propagate.m`` (one closed-loop step).
-The GP moment matcher has a hand-written backward pass: with autograd through its ~100 small
-operations, their per-op overhead dominated the cost of a rollout's gradient.
+The GP moment matcher, the sine and the cost have hand-written backward passes (one autograd
+node each): with autograd through their many small operations, the per-op overhead dominated
+the cost of a rollout's gradient. The GP's forward also forms the products of its ``(n, n)``
+pair matrices that its backward needs, block by block while each block is in cache, so that
+the backward does no ``O(n^2)`` work and nothing of size ``P n^2`` is ever stored.
 
 Every moment matcher maps an input ``x ~ N(m, S)`` to ``(M, V, C)``: the output mean, the output
 covariance and ``C = S^{-1} Cov[x, y]``, the form in which PILCO chains input-output covariances.
@@ -48,6 +51,10 @@ class GPMomentParams:
         deterministic model (RBF policy), whose predictive variance term is dropped.
     :param lengthscales: ARD lengthscales ``ell`` (not squared), shape ``(E, D)``.
     :param signal_variance: signal variances ``alpha^2``, shape ``(E,)``.
+
+    :func:`gp_moment_match` caches ``beta_a beta_a^T - iK_a`` on the instance (it is reused at
+    every step of a rollout). In-place changes of ``beta`` or ``iK`` are detected through their
+    version counters; changes behind autograd's back (through ``.data``) are not.
     """
 
     X: torch.Tensor
@@ -55,6 +62,19 @@ class GPMomentParams:
     iK: torch.Tensor | None  # noqa: N815 (the name used by PILCO)
     lengthscales: torch.Tensor
     signal_variance: torch.Tensor
+
+    def _diag_weights(self) -> torch.Tensor | None:
+        """``B_a = beta_a beta_a^T - iK_a``, ``(E, n, n)`` (detached, cached), or ``None``."""
+        if self.iK is None:
+            return None
+        key = (self.beta._version, self.iK._version)
+        cached = self.__dict__.get("_diag_weights_cache")
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        with torch.no_grad():
+            B = torch.baddbmm(self.iK, self.beta[:, :, None], self.beta[:, None, :], beta=-1.0)
+        object.__setattr__(self, "_diag_weights_cache", (key, B))
+        return B
 
 
 def _sym(A: torch.Tensor) -> torch.Tensor:
@@ -85,35 +105,81 @@ def _pair_index(E: int, device: torch.device) -> tuple[torch.Tensor, ...]:
     return ia, ib, pair_of, a_of, t_of
 
 
+@dataclass(frozen=True)
+class _Plan:
+    """Constants of :func:`_gp_moments` and its backward for given ``(E, D)``.
+
+    Gathers and scatters of small tensors are products with 0/1 matrices (one op each). The
+    ``G = E + 2P`` quadratic forms ``nu^T K_g nu`` are, in this order, those of the means
+    (output ``a``, ``T_a``), of the pair rows (``a``, ``T_ab``) and of the pair columns (``b``,
+    ``T_ab``); the ``J = G + P`` matrices ``W_j`` are the ``K_g`` and then the pairs' cross
+    terms ``C_ab``: ``W_j = [j < G] diag(R_j) + (L_j R_j^T) * T_{t(j)}``, ``L = l_hot iLam``,
+    ``R = r_hot iLam``.
+    """
+
+    P: int
+    pair_of: torch.Tensor  # (E, E) -> pair
+    s2_of: torch.Tensor  # (E + P, E): s2 = s2_of @ iLam
+    ba_of: torch.Tensor  # (P, E): beta of each pair's first output = ba_of @ beta
+    bb_of: torch.Tensor  # (P, E): ... of its second output
+    w_t: torch.Tensor  # (J,) which T each W_j uses
+    w_t_hot: torch.Tensor  # (E + P, J): scatter back to T
+    l_hot: torch.Tensor  # (J, E), signed
+    r_hot: torch.Tensor  # (J, E)
+    ell_of: torch.Tensor  # (2J + E + P, E) = [l_hot; r_hot; s2_of]
+    cst_of: torch.Tensor  # (G, 2E + P): constant term c = cst_of @ [log sf2, half_logdet]
+    v_to_pair: torch.Tensor  # (E E, P): dV -> dEff
+    eye: torch.Tensor  # (D, D)
+
+
+@lru_cache(maxsize=32)
+def _plan(E: int, D: int, dtype: torch.dtype, device: torch.device) -> _Plan:
+    ia, ib, pair_of, a_of, t_of = _pair_index(E, device)
+    P = ia.numel()
+    G = E + 2 * P
+
+    def hot(index: torch.Tensor, size: int) -> torch.Tensor:
+        out = torch.zeros(index.numel(), size, dtype=dtype, device=device)
+        out[torch.arange(index.numel(), device=device), index] = 1.0
+        return out
+
+    a_hot = hot(a_of, E)
+    s2_of = torch.cat([hot(torch.arange(E, device=device), E), hot(ia, E) + hot(ib, E)])
+    w_t = torch.cat([t_of, E + torch.arange(P, device=device)])
+    l_hot = torch.cat([-a_hot, hot(ia, E)])
+    r_hot = torch.cat([a_hot, hot(ib, E)])
+    cst_of = torch.cat([a_hot, torch.zeros(G, E + P, dtype=dtype, device=device)], 1)
+    cst_of[: E + P, E:] -= torch.eye(E + P, dtype=dtype, device=device)
+    return _Plan(
+        P=P,
+        pair_of=pair_of,
+        s2_of=s2_of,
+        ba_of=hot(ia, E),
+        bb_of=hot(ib, E),
+        w_t=w_t,
+        w_t_hot=hot(w_t, E + P).T.contiguous(),
+        l_hot=l_hot,
+        r_hot=r_hot,
+        ell_of=torch.cat([l_hot, r_hot, s2_of]),
+        cst_of=cst_of,
+        v_to_pair=hot(pair_of.reshape(-1), P),
+        eye=torch.eye(D, dtype=dtype, device=device),
+    )
+
+
 #: exp() is 30-100x slower for arguments below about -708 (subnormal or zero results) and such
 #: terms are negligible next to any others, so exponents are floored here.
 _LOG_TINY = -700.0
+#: elements of one block of rows of the (P, n, n) pair matrices: the blocks are made, used and
+#: dropped while in cache (2 MiB), the whole (P, n, n) tensor never exists.
+_BLOCK = 1 << 18
 
 
-def _pair_factors(
-    AaT: torch.Tensor, Ab: torch.Tensor, ea: torch.Tensor, eb: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """``lhs = [Aa T, ea, 1]`` and ``rhs = [Ab, 1, eb]`` so that ``lhs rhs^T = Aa T Ab^T + ea 1^T
-    + 1 eb^T``: the row and column terms ride along in one matrix product.
-
-    :return: two ``(P, n, D + 2)`` tensors.
-    """
-    one = torch.ones_like(ea)[:, :, None]
-    return torch.cat([AaT, ea[:, :, None], one], -1), torch.cat([Ab, one, eb[:, :, None]], -1)
+def _cat1(parts: list[torch.Tensor]) -> torch.Tensor:
+    return torch.cat(parts, 1) if len(parts) > 1 else parts[0]
 
 
-def _exp_pairs(lhs: torch.Tensor, rhs: torch.Tensor) -> torch.Tensor:
-    """``Q = exp(max(lhs rhs^T, _LOG_TINY))`` in place of the product.
-
-    :param lhs: ``(P, n, k)``.
-    :param rhs: ``(P, n, k)``.
-    :return: ``(P, n, n)``.
-    """
-    # in place: neither bmm nor clamp saves the tensor that the next op overwrites
-    return torch.bmm(lhs, rhs.transpose(-1, -2)).clamp_min_(_LOG_TINY).exp_()
-
-
-def _gp_forward(
+def _gp_moments(
     m: torch.Tensor,
     S: torch.Tensor,
     X: torch.Tensor,
@@ -121,71 +187,282 @@ def _gp_forward(
     ell: torch.Tensor,
     sf2: torch.Tensor,
     iK: torch.Tensor | None,
-) -> tuple[tuple[torch.Tensor, torch.Tensor, torch.Tensor], tuple[torch.Tensor, ...]]:
-    """Moments of :func:`gp_moment_match` (differentiable by autograd) and the intermediates that
-    the analytic backward needs.
+    B: torch.Tensor | None,
+    need: tuple[bool, ...] | None,
+) -> tuple[tuple[torch.Tensor, torch.Tensor, torch.Tensor], tuple[torch.Tensor | None, ...]]:
+    """Moments of :func:`gp_moment_match` for symmetric ``S``, not for autograd.
 
-    :return: ``((M, V, C), intermediates)``.
+    With ``need`` (the ``needs_input_grad`` of ``(m, S, X, beta, ell, sf2, iK)``) it also makes
+    everything the analytic backward needs. The backward only scales products of the pair
+    matrices ``Q_ab`` with ``O(n D)`` tensors by scalars, so the forward forms those products
+    while each block of ``Q`` is at hand and the backward does no ``O(n^2)`` work.
+
+    :param B: ``beta_a beta_a^T - iK_a`` (:meth:`GPMomentParams._diag_weights`) if ``iK`` is
+        given.
+    :return: ``((M, V, C), saved)``, ``saved`` empty without ``need``.
     """
+    assert (iK is None) == (B is None)
     E, D = ell.shape
-    ia, ib, pair_of, a_of, t_of = _pair_index(E, S.device)
-    P = ia.numel()
+    n = X.shape[0]
+    pl = _plan(E, D, S.dtype, S.device)
+    P, k = pl.P, D + 2
+    G = E + 2 * P
     nu = X - m  # (n, D)
-    iLam = ell**-2  # (E, D) = diag(Lambda^{-1})
-    A = nu * iLam[:, None, :]  # (E, n, D) = Lambda^{-1} nu
-    logk = torch.log(sf2)[:, None] - 0.5 * (A * nu).sum(-1)  # (E, n) = log k_a(x_i, m)
+    iLam = ell.pow(-2)  # (E, D) = diag(Lambda^{-1})
 
     # Every determinant and inverse needed is of the form s S s + I with a diagonal scale s:
     # s^2 = Lambda_a^-1 for the mean (B_a) and s^2 = Lambda_a^-1 + Lambda_b^-1 for the pairs
     # (R_ab is similar to s S s + I). One batched Cholesky serves all E + P of them, and
     # T = (S^-1 + s^2)^-1 = S - S s (s S s + I)^-1 s S (Woodbury) is symmetric by construction
-    # and fine for singular S. For the mean (S + Lambda_a)^-1 = Lambda_a^-1 - Lambda_a^-1 T_a
-    # Lambda_a^-1; for the pairs T = R^-1 S.
-    s2 = torch.cat([iLam, iLam[ia] + iLam[ib]])  # (E + P, D)
+    # and fine for singular S.
+    s2 = pl.s2_of @ iLam  # (E + P, D)
     sc = s2.sqrt()
     sS = sc[:, :, None] * S
-    eye = torch.eye(D, dtype=S.dtype, device=S.device)
-    L = torch.linalg.cholesky_ex(sS * sc[:, None, :] + eye)[0]  # I + PSD: always PD
-    half_logdet = torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)  # (E + P,)
+    L = torch.linalg.cholesky_ex(torch.addcmul(pl.eye, sS, sc[:, None, :]))[0]  # I + PSD
+    half_logdet = L.diagonal(dim1=-2, dim2=-1).log().sum(-1)  # (E + P,)
     Wt = torch.linalg.solve_triangular(L, sS, upper=False)
-    T = S - Wt.transpose(-1, -2) @ Wt  # (E + P, D, D)
-    # the E + 2P quadratic forms A_i T A_i^T: (a, T_a) for the mean, (a, T_ab), (b, T_ab)
-    Ag = A[a_of]
-    AT = Ag @ T[t_of]  # (E + 2P, n, D)
-    half_quad = 0.5 * (AT * Ag).sum(-1)  # (E + 2P, n)
+    T = torch.baddbmm(S, Wt.mT, Wt, alpha=-1.0)  # (E + P, D, D)
+    # The data enter through nu only: log q_ai = log k_a(x_i, m) - log|B_a| / 2 + z^T T_a z / 2
+    # with z = Lambda_a^-1 nu_i is c_a - nu_i^T K_a nu_i / 2, K_a = Lambda_a^-1 - Lambda_a^-1 T_a
+    # Lambda_a^-1 = (S + Lambda_a)^-1, and log Q_ab,ij = e_a(i) + e_b(j) + nu_i^T C_ab nu_j,
+    # e of the same form with T_ab, C_ab = Lambda_a^-1 T_ab Lambda_b^-1 (the W_j of _Plan).
+    Lw, Rw = pl.l_hot @ iLam, pl.r_hot @ iLam  # (J, D)
+    Tw = T.index_select(0, pl.w_t)  # (J, D, D)
+    Wm = Lw[:, :, None] * Tw * Rw[:, None, :]
+    Wm[:G].diagonal(dim1=-2, dim2=-1).add_(Rw[:G])
+    cst = pl.cst_of @ torch.cat([sf2.log(), half_logdet])  # (G,)
+    if D <= G:  # the quadratic forms through nu nu^T, (n, D^2)
+        nuq = (nu[:, :, None] * nu[:, None, :]).view(n, D * D)
+        e = torch.addmm(cst, nuq, Wm[:G].view(G, D * D).T, alpha=-0.5)  # (n, G)
+    else:  # through nu K_g, (n, G, D)
+        nuq = (nu @ Wm[:G].transpose(0, 1).reshape(D, G * D)).view(n, G, D)
+        e = torch.sub(cst, (nuq * nu[:, None, :]).sum(-1), alpha=0.5)
 
-    # mean and S^-1 Cov[x, f]: log q_ai = log k_a(x_i) - log|B_a| / 2 + A_ai^T T_a A_ai / 2
-    q = torch.exp((logk + half_quad[:E] - half_logdet[:E, None]).clamp_min(_LOG_TINY))  # (E, n)
+    # mean and S^-1 Cov[x, f] = K_a sum_i bq_ai nu_i
+    q = e[:, :E].clamp_min(_LOG_TINY).exp_().T  # (E, n)
     bq = beta * q
     M = bq.sum(-1)
     u = bq @ nu  # (E, D)
-    r = iLam * u
-    Tr = (T[:E] @ r[:, :, None]).squeeze(-1)
-    C = (r - iLam * Tr).T  # (S + Lambda_a)^-1 sum_i bq_ai nu_i
+    C = torch.bmm(Wm[:E], u[:, :, None])[:, :, 0].T  # (D, E)
 
-    # output covariance: z^T T z = Aa T Aa^T + Ab T Ab^T + 2 Aa T Ab^T. All log-terms go into one
-    # exp, the row/column terms riding along in the matrix product as two extra columns, so Q
-    # is the only (P, n, n) tensor made (the large temporaries dominate the cost).
-    ea = logk[ia] + half_quad[E : E + P] - half_logdet[E:, None]  # (P, n)
-    eb = logk[ib] + half_quad[E + P :]
-    lhs, rhs = _pair_factors(AT[E : E + P], A[ib], ea, eb)
-    Q = _exp_pairs(lhs, rhs)
-    # E[f_a f_b] = beta_a^T Q_ab beta_b (+ alpha_a^2 - <iK_a, Q_aa> if a == b): matrix-vector
-    # products and dot products only read Q, unlike forming beta_a beta_b^T - iK_a
-    Eff = (beta[ia] * (Q @ beta[ib][:, :, None]).squeeze(-1)).sum(-1)  # (P,)
-    if iK is not None:
-        tr = torch.stack([torch.dot(iK[a].reshape(-1), Q[a].reshape(-1)) for a in range(E)])
-        Eff = torch.cat([Eff[:E] + sf2 - tr, Eff[E:]])  # diagonal pairs come first
+    # output covariance: Q_ab = exp(lhs rhs^T) with the row and column terms riding along in
+    # the matrix product, lhs = [nu C_ab, e_a, 1], rhs = [nu, 1, e_b]
+    eT = e.T
+    nuP = nu.expand(P, n, D)
+    one = nu.new_ones(()).expand(P, n, 1)
+    lhs = torch.cat([torch.bmm(nuP, Wm[G:]), eT[E : E + P, :, None], one], -1)  # (P, n, k)
+    rhs = torch.cat([nuP, one, eT[E + P :, :, None]], -1)
+    ba, bb = (pl.ba_of @ beta)[:, :, None], (pl.bb_of @ beta)[:, :, None]  # (P, n, 1)
+    # E[f_a f_b] = Eff_ab = ba^T Q bb (+ alpha_a^2 - <iK_a, Q_aa> if a == b), so dEff/d(lhs
+    # rhs^T) = W = Q * (ba bb^T - [a == b] iK_a) and dEff/dlhs = W rhs, dEff/drhs = W^T lhs.
+    # Off the diagonal (and without iK) these are ba * Q (bb * rhs) and bb * Q^T (ba * lhs),
+    # whose columns D and D + 1 are Q bb and Q^T ba; on it W_aa = Q_aa * B_a is symmetric and
+    # one product with [rhs, lhs] gives both.
+    grad = need is not None
+    off = P > E
+    Xd = torch.cat([rhs[:E], lhs[:E]], -1) if grad else rhs  # (E, n, 2k)
+    if grad and B is None:
+        Xd = ba[:E] * Xd
+    if off and grad:
+        Xr, Xl = bb[E:] * rhs[E:], ba[E:] * lhs[E:]
+        Y2 = lhs.new_zeros(P - E, n, k)
+    keep_q = B is not None and need is not None and need[6]
+    keep_qb = B is not None and need is not None and need[3]
+    rows = max(1, min(n, _BLOCK // (P * n)))
+    buf = lhs.new_empty(P * rows * n)
+    rhsT = rhs.mT.contiguous()
+    Yd, Y1, Qs, Qb = [], [], [], []
+    for r0 in range(0, n, rows):
+        r1 = min(n, r0 + rows)
+        Qc = torch.bmm(lhs[:, r0:r1], rhsT, out=buf[: P * (r1 - r0) * n].view(P, r1 - r0, n))
+        Qc.clamp_min_(_LOG_TINY).exp_()  # rows r0:r1 of every Q_ab
+        Qa, Qo = Qc[:E], Qc[E:]
+        if B is None and not grad:
+            Y1.append(torch.bmm(Qc, bb))
+            continue
+        if off:
+            if grad:
+                Y1.append(torch.bmm(Qo, Xr))
+                Y2.baddbmm_(Qo.mT, Xl[:, r0:r1])
+            else:
+                Y1.append(torch.bmm(Qo, bb[E:]))
+        if B is not None:
+            if keep_qb:
+                Qb.append(torch.bmm(Qa, ba[:E]))
+            if keep_q:
+                Qs.append(Qa.clone())
+            Qa.mul_(B[:, r0:r1])  # W_aa (Qc is not used again)
+        if grad:
+            Yd.append(torch.bmm(Qa, Xd))
+        else:
+            Yd.append(Qa.sum((-2, -1)))
+    if not grad:
+        if B is None:
+            Eff = (ba[:, :, 0] * _cat1(Y1)[:, :, 0]).sum(-1)  # (P,)
+        else:
+            Eff = torch.stack(Yd).sum(0) + sf2
+            if off:
+                Eff = torch.cat([Eff, (ba[E:, :, 0] * _cat1(Y1)[:, :, 0]).sum(-1)])
+        return (M, torch.addr(Eff[pl.pair_of], M, M, alpha=-1.0), C), ()
+    assert need is not None
+    Wd = _cat1(Yd)  # (E, n, 2k): [W rhs, W lhs] of the diagonal pairs
+    Qbb = Qtba = None  # Q_aa beta_a, for the gradient of beta
+    if need[3]:
+        Qbb = Qtba = Wd[:, :, D] if B is None else _cat1(Qb)[:, :, 0]
+    if B is None:
+        Wd = ba[:E] * Wd
+    Gl, Gr = Wd[:, :, :k], Wd[:, :, k:]  # dEff_p / dlhs_p, dEff_p / drhs_p
+    if off:
+        Y1o = _cat1(Y1)
+        Gl = torch.cat([Gl, ba[E:] * Y1o])
+        Gr = torch.cat([Gr, bb[E:] * Y2])
+        if Qbb is not None and Qtba is not None:
+            Qbb = torch.cat([Qbb, Y1o[:, :, D]])
+            Qtba = torch.cat([Qtba, Y2[:, :, D + 1]])
+    Eff = Gl[:, :, D].sum(-1)  # 1^T W 1 (column D of rhs is ones)
+    if B is not None:
+        Eff = torch.cat([Eff[:E] + sf2, Eff[E:]])  # diagonal pairs come first
     # Eff[pair_of] and the outer product are both exactly symmetric
-    V = Eff[pair_of] - torch.outer(M, M)
-    # the backward recomputes the (E + 2P, n, D) tensors from these O(E n D) ones
-    saved = (nu, iLam, A, s2, T, q, bq, u, r, Tr, ea, eb, M)
+    V = torch.addr(Eff[pl.pair_of], M, M, alpha=-1.0)
+    Qd = _cat1(Qs) if keep_q else None
+    saved = (nu, nuq, iLam, s2, T, Lw, Rw, Tw, Wm, q, bq, u, Gl, Gr, Qbb, Qtba, M, Qd)
     return (M, V, C), saved
 
 
+def _gp_backward(
+    saved: tuple[torch.Tensor, ...],
+    need: tuple[bool, ...],
+    gM: torch.Tensor,
+    gV: torch.Tensor,
+    gC: torch.Tensor,
+) -> tuple[torch.Tensor | None, ...]:
+    """Vector-Jacobian product of :func:`_gp_moments` (its ``saved``) for ``(m, S, X, beta,
+    ell, sf2, iK)``; ``None`` where ``need`` is false."""
+    nu, nuq, iLam, s2, T, Lw, Rw, Tw, Wm, q, bq, u, Gl, Gr, Qbb, Qtba, M, Qd = saved[:18]
+    ell, sf2, iK = saved[18:]
+    E, D = iLam.shape
+    n = nu.shape[0]
+    pl = _plan(E, D, nu.dtype, nu.device)
+    P = pl.P
+    G = E + 2 * P
+
+    # V = Eff[pair_of] - M M^T
+    gEff = gV.reshape(-1) @ pl.v_to_pair  # (P,)
+    gM = torch.addmv(gM, gV + gV.T, M, alpha=-1.0)
+    g3 = gEff[:, None, None]
+    glhs, grhs = Gl * g3, Gr * g3  # (P, n, k)
+    # C_a = K_a u_a, u = bq @ nu, M = sum bq
+    gCt = gC.T  # (E, D)
+    gu = torch.bmm(Wm[:E].mT, gCt[:, :, None])[:, :, 0]  # K_a^T gC_a
+    gbq = torch.addmm(gM[:, None], gu, nu.T)  # (E, n)
+    # e: the exponents of q (means), of the rows of Q (lhs column D), of its columns (rhs
+    # column D + 1); e = c - nu^T K nu / 2 with K symmetric
+    ge = torch.cat([gbq * bq, glhs[:, :, D], grhs[:, :, D + 1]])  # (G, n)
+    gquad = ge.T * -0.5  # (n, G)
+    if D <= G:
+        gN = (gquad @ Wm[:G].view(G, D * D)).view(n, D, D)  # d/d (nu nu^T)
+        gnu = 2.0 * torch.bmm(gN, nu[:, :, None])[:, :, 0]
+        gK = (nuq.T @ gquad).T.view(G, D, D)
+    else:
+        gnu = 2.0 * (gquad[:, :, None] * nuq).sum(1)
+        gK = nu.T @ (gquad[:, :, None] * nu[:, None, :]).reshape(n, G * D)
+        gK = gK.view(D, G, D).transpose(0, 1)
+    glp = glhs[:, :, :D]  # lhs = nu C_p
+    gnu += torch.addmm(grhs[:, :, :D].sum(0), bq.T, gu) + torch.bmm(glp, Wm[G:].mT).sum(0)
+    gW = torch.cat([gK, torch.bmm(nu.T.expand(P, D, n), glp)])
+    gW[:E] += gCt[:, :, None] * u[:, None, :]
+    gc = pl.cst_of.T @ ge.sum(-1)  # d/d [log sf2, half_logdet]
+    ghld = gc[E:]
+    gT = (pl.w_t_hot @ (Lw[:, :, None] * gW * Rw[:, None, :]).view(-1, D * D)).view(-1, D, D)
+
+    gS = None
+    if need[1]:
+        # T = (S^-1 + s2)^-1: dT = Z dS Z^T - T d(s2) T with Z = T S^-1 = I - T s2;
+        # half_logdet = log|I + S s2| / 2: d = tr(s2 Z dS) / 2 + tr(T d(s2)) / 2, and
+        # s2 Z = s2 - s2 T s2 is symmetric: gS = sum_g (Z^T gT + ghld s2 / 2) Z
+        Z = pl.eye - T * s2[:, None, :]
+        K = torch.bmm(Z.mT, gT)
+        K.diagonal(dim1=-2, dim2=-1).add_(0.5 * ghld[:, None] * s2)
+        gS = torch.bmm(K, Z).sum(0)
+        gS = 0.5 * (gS + gS.T)  # forward used (S + S^T) / 2
+    gbeta = gell = gsf2 = giK = None
+    if need[3]:
+        assert Qbb is not None and Qtba is not None
+        gbeta = torch.addmm(gbq * q, pl.ba_of.T, gEff[:, None] * Qbb)
+        gbeta.addmm_(pl.bb_of.T, gEff[:, None] * Qtba)
+    if need[4]:
+        # through T (diag(T gT T), T symmetric), half_logdet and the W_j
+        gs2 = 0.5 * ghld[:, None] * T.diagonal(dim1=-2, dim2=-1)
+        gs2 -= (torch.bmm(T, gT) * T).sum(-1)
+        gWT = gW * Tw
+        gRw = (gWT * Lw[:, :, None]).sum(-2)
+        gRw[:G] += gW[:G].diagonal(dim1=-2, dim2=-1)
+        giLam = pl.ell_of.T @ torch.cat([(gWT * Rw[:, None, :]).sum(-1), gRw, gs2])
+        gell = -2.0 * giLam * ell.pow(-3)
+    if need[5]:  # c = log sf2 - ..., Eff_aa = ... + sf2
+        gsf2 = gc[:E] / sf2
+        if iK is not None:
+            gsf2 = gsf2 + gEff[:E]
+    if need[6]:
+        assert Qd is not None
+        giK = -gEff[:E, None, None] * Qd
+    gm = -gnu.sum(0) if need[0] else None
+    return gm, gS, gnu if need[2] else None, gbeta, gell, gsf2, giK
+
+
+def _gp_forward_autograd(
+    m: torch.Tensor,
+    S: torch.Tensor,
+    X: torch.Tensor,
+    beta: torch.Tensor,
+    ell: torch.Tensor,
+    sf2: torch.Tensor,
+    iK: torch.Tensor | None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The moments of :func:`_gp_moments` in plain differentiable ops (``analytic_grad=False``):
+    slower, the whole ``(P, n, n)`` stack at once, but twice differentiable."""
+    E, D = ell.shape
+    ia, ib, pair_of, a_of, t_of = _pair_index(E, S.device)
+    P = ia.numel()
+    nu = X - m
+    iLam = ell**-2
+    A = nu * iLam[:, None, :]
+    logk = torch.log(sf2)[:, None] - 0.5 * (A * nu).sum(-1)
+    s2 = torch.cat([iLam, iLam[ia] + iLam[ib]])
+    sc = s2.sqrt()
+    sS = sc[:, :, None] * S
+    eye = torch.eye(D, dtype=S.dtype, device=S.device)
+    L = torch.linalg.cholesky_ex(sS * sc[:, None, :] + eye)[0]
+    half_logdet = torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
+    Wt = torch.linalg.solve_triangular(L, sS, upper=False)
+    T = S - Wt.transpose(-1, -2) @ Wt
+    Ag = A[a_of]
+    AT = Ag @ T[t_of]
+    half_quad = 0.5 * (AT * Ag).sum(-1)
+    q = torch.exp((logk + half_quad[:E] - half_logdet[:E, None]).clamp_min(_LOG_TINY))
+    bq = beta * q
+    M = bq.sum(-1)
+    r = iLam * (bq @ nu)
+    C = (r - iLam * (T[:E] @ r[:, :, None]).squeeze(-1)).T
+    ea = logk[ia] + half_quad[E : E + P] - half_logdet[E:, None]
+    eb = logk[ib] + half_quad[E + P :]
+    one = torch.ones_like(ea)[:, :, None]
+    lhs = torch.cat([AT[E : E + P], ea[:, :, None], one], -1)
+    rhs = torch.cat([A[ib], one, eb[:, :, None]], -1)
+    # in place: neither bmm nor clamp saves the tensor that the next op overwrites
+    Q = torch.bmm(lhs, rhs.transpose(-1, -2)).clamp_min_(_LOG_TINY).exp_()
+    Eff = (beta[ia] * (Q @ beta[ib][:, :, None]).squeeze(-1)).sum(-1)
+    if iK is not None:
+        tr = torch.stack([torch.dot(iK[a].reshape(-1), Q[a].reshape(-1)) for a in range(E)])
+        Eff = torch.cat([Eff[:E] + sf2 - tr, Eff[E:]])
+    V = Eff[pair_of] - torch.outer(M, M)
+    return M, V, C
+
+
 class _GPMomentMatch(torch.autograd.Function):
-    """:func:`_gp_forward` with a hand-written backward. It keeps ``O(n (D E + E^2))`` memory and
-    recomputes the ``(P, n, n)`` blocks, so a long rollout needs no checkpointing."""
+    """:func:`_gp_moments` with a hand-written backward. It keeps ``O(n (D^2 + D E^2))`` memory
+    per call (with the products of ``Q`` that the backward needs), so a long rollout needs no
+    checkpointing, and the backward does no ``O(n^2)`` work."""
 
     @staticmethod
     def forward(
@@ -197,11 +474,13 @@ class _GPMomentMatch(torch.autograd.Function):
         ell: torch.Tensor,
         sf2: torch.Tensor,
         iK: torch.Tensor | None,
+        B: torch.Tensor | None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        out, saved = _gp_forward(m, 0.5 * (S + S.T), X, beta, ell, sf2, iK)
+        need = tuple(ctx.needs_input_grad)  # type: ignore[attr-defined]
+        out, saved = _gp_moments(m, 0.5 * (S + S.T), X, beta, ell, sf2, iK, B, need)
         # save_for_backward, not ctx attributes: checkpointing hooks only see the former, and an
         # output stored on ctx is a reference cycle that keeps the graph alive until gc runs
-        ctx.save_for_backward(*saved, beta, ell, sf2, iK)  # type: ignore[arg-type]
+        ctx.save_for_backward(*saved, ell, sf2, iK)  # type: ignore[arg-type]
         return out
 
     @staticmethod
@@ -213,80 +492,8 @@ class _GPMomentMatch(torch.autograd.Function):
         gC: torch.Tensor,
     ) -> tuple[torch.Tensor | None, ...]:
         saved = ctx.saved_tensors  # type: ignore[attr-defined]
-        nu, iLam, A, s2, T, q, bq, u, r, Tr, ea, eb, M, beta, ell, sf2, iK = saved
-        need = ctx.needs_input_grad  # type: ignore[attr-defined]
-        E, D = ell.shape
-        ia, ib, pair_of, a_of, t_of = _pair_index(E, nu.device)
-        P = ia.numel()
-        k = D + 2
-
-        # V = Eff[pair_of] - M M^T
-        gEff = gV.new_zeros(P).index_add_(0, pair_of.reshape(-1), gV.reshape(-1))
-        gM = gM - (gV + gV.T) @ M
-        # Eff_p = ba^T Q bb - [p < E] <iK_a, Q>, Q = exp(G), G = lhs rhs^T: dEff/dG = Q * (ba bb^T
-        # - [p < E] iK_a). Q is recomputed (cheaper than reading it back from memory). The rank-one
-        # part goes through products with Q, the extra column giving Q bb and Q^T ba for beta.
-        # Q_aa is symmetric, so one product serves both sides of a diagonal pair.
-        Ag = A[a_of]
-        AT = Ag @ T[t_of]
-        lhs, rhs = _pair_factors(AT[E : E + P], A[ib], ea, eb)
-        Q = _exp_pairs(lhs, rhs)
-        ba, bb = beta[ia][:, :, None], beta[ib][:, :, None]
-        X1, X2 = torch.cat([bb * rhs, bb], -1), torch.cat([ba * lhs, ba], -1)  # (P, n, k + 1)
-        Yd = torch.bmm(Q[:E], torch.cat([X1[:E], X2[:E]], -1))
-        Y1 = torch.cat([Yd[:, :, : k + 1], torch.bmm(Q[E:], X1[E:])])
-        Y2 = torch.cat([Yd[:, :, k + 1 :], torch.bmm(Q[E:].transpose(-1, -2), X2[E:])])
-        g3 = gEff[:, None, None]
-        glhs = g3 * ba * Y1[:, :, :k]  # column D: d/d ea (the ones column of rhs)
-        grhs = g3 * bb * Y2[:, :, :k]  # column D + 1: d/d eb
-        giK = None
-        if iK is not None:
-            Hlr = torch.bmm(Q[:E] * iK, torch.cat([rhs[:E], lhs[:E]], -1))  # Q_aa * iK_a symmetric
-            glhs[:E] -= g3[:E] * Hlr[:, :, :k]
-            grhs[:E] -= g3[:E] * Hlr[:, :, k:]
-            giK = -g3[:E] * Q[:E] if need[6] else None
-        gea, geb = glhs[:, :, D], grhs[:, :, D + 1]
-
-        # C^T = r - iLam * T_a r, r = iLam * u, u = bq @ nu
-        gCt = gC.T
-        gTr = -iLam * gCt
-        gr = gCt + (T[:E] @ gTr[:, :, None]).squeeze(-1)
-        gu = gr * iLam
-        gbq = gM[:, None] + gu @ nu.T
-        gnu = bq.T @ gu
-        gexp = gbq * bq  # through q = exp(log k + half_quad - half_logdet)
-        glogk = gexp.index_add(0, ia, gea).index_add_(0, ib, geb)
-        ghq = torch.cat([gexp, gea, geb])  # d/d half_quad
-        ghld = -torch.cat([gexp, gea]).sum(-1)  # d/d half_logdet
-        # half_quad = diag(Ag T Ag^T) / 2, AT = Ag T (T symmetric); AT[E:E+P] also sits in lhs
-        gAg = ghq[:, :, None] * AT
-        gAg[E : E + P] += glhs[:, :, :D] @ T[E:]
-        gTg = 0.5 * (Ag * ghq[:, :, None]).transpose(-1, -2) @ Ag
-        gTg[E : E + P] += Ag[E : E + P].transpose(-1, -2) @ glhs[:, :, :D]
-        gT = torch.zeros_like(T).index_add_(0, t_of, gTg)
-        gT[:E] += gTr[:, :, None] * r[:, None, :]
-        gA = torch.zeros_like(A).index_add_(0, a_of, gAg).index_add_(0, ib, grhs[:, :, :D])
-        gnu += (gA * iLam[:, None, :]).sum(0) - (glogk[:, :, None] * A).sum(0)
-
-        # T = (S^-1 + s2)^-1: dT = Z dS Z^T - T d(s2) T with Z = T S^-1 = I - T s2;
-        # half_logdet = log|I + S s2| / 2: d = tr(s2 Z dS) / 2 + tr(T d(s2)) / 2
-        Z = torch.eye(D, dtype=T.dtype, device=T.device) - T * s2[:, None, :]
-        s2Ts2 = torch.diag_embed(s2) - s2[:, :, None] * T * s2[:, None, :]  # = Z^T s2
-        gS = (Z.transpose(-1, -2) @ gT @ Z + 0.5 * ghld[:, None, None] * s2Ts2).sum(0)
-        gS = 0.5 * (gS + gS.T)  # forward used (S + S^T) / 2
-        gbeta = gell = gsf2 = None
-        if need[3]:
-            gbeta = torch.zeros_like(beta).index_add_(0, ia, gEff[:, None] * Y1[:, :, k])
-            gbeta.index_add_(0, ib, gEff[:, None] * Y2[:, :, k]).add_(gbq * q)
-        if need[4]:
-            gs2 = 0.5 * ghld[:, None] * torch.diagonal(T, dim1=-2, dim2=-1)
-            gs2 -= torch.diagonal(T @ gT @ T, dim1=-2, dim2=-1)
-            giLam = gr * u - gCt * Tr + gs2[:E] + (gA * nu).sum(1) - 0.5 * glogk @ (nu * nu)
-            giLam.index_add_(0, ia, gs2[E:]).index_add_(0, ib, gs2[E:])
-            gell = -2.0 * giLam * ell**-3
-        if need[5]:  # logk = log sf2 - ..., Eff_aa = ... + sf2
-            gsf2 = glogk.sum(-1) / sf2 + (gEff[:E] if iK is not None else 0.0)
-        return -gnu.sum(0), gS, gnu if need[2] else None, gbeta, gell, gsf2, giK
+        grads = _gp_backward(saved, ctx.needs_input_grad, gM, gV, gC)  # type: ignore[attr-defined]
+        return (*grads, None)
 
 
 def gp_moment_match(
@@ -295,8 +502,8 @@ def gp_moment_match(
     """Exact predictive moments of SE-kernel GPs at a Gaussian input (``gp0.m``; ``gp2.m`` if
     ``params.iK is None``).
 
-    The output covariance is built from the ``E(E+1)/2`` pairs ``a <= b`` only, each ``Q_ab`` as
-    one ``(n, n)`` matrix from matrix products; no ``(n, n, D)`` tensor is formed.
+    The output covariance is built from the ``E(E+1)/2`` pairs ``a <= b`` only, each ``Q_ab``
+    from matrix products, in blocks of rows; no ``(n, n, D)`` tensor is formed.
 
     :param params: GP (or RBF network) parameters; gradients flow to every tensor in it.
     :param m: input mean, shape ``(D,)``.
@@ -308,10 +515,97 @@ def gp_moment_match(
     """
     p = params
     args = (m, S, p.X, p.beta, p.lengthscales, p.signal_variance, p.iK)
-    if analytic_grad and torch.is_grad_enabled():
-        M, V, C = _GPMomentMatch.apply(*args)
+    if not analytic_grad:
+        return _gp_forward_autograd(m, _sym(S), *args[2:])
+    B = p._diag_weights()
+    if torch.is_grad_enabled() and any(t is not None and t.requires_grad for t in args):
+        M, V, C = _GPMomentMatch.apply(*args, B)
         return M, V, C
-    return _gp_forward(m, _sym(S), *args[2:])[0]
+    return _gp_moments(m, _sym(S), *args[2:], B, need=None)[0]
+
+
+def _vjp_by_autograd(
+    fn: Callable[..., tuple[torch.Tensor, ...]],
+    inputs: tuple[torch.Tensor, ...],
+    grads: tuple[torch.Tensor, ...],
+    need: tuple[bool, ...],
+) -> tuple[torch.Tensor | None, ...]:
+    """Vector-Jacobian product of ``fn`` at ``inputs`` by autograd, differentiable again: the
+    backward of the functions below when a graph of the backward is asked for."""
+    wrt = [x for x, nd in zip(inputs, need, strict=False) if nd]
+    with torch.enable_grad():
+        outs = fn(*inputs)
+    got = iter(torch.autograd.grad(outs, wrt, grads, create_graph=True, allow_unused=True))
+    return tuple(next(got) if nd else None for nd in need[: len(inputs)])
+
+
+def _sin_moments(u_max: torch.Tensor, m: torch.Tensor, S: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """:func:`sin_moment_match` and its intermediates: ``(M, V, C, h, ue, m_i - m_j, m_i + m_j,
+    their cosines, expm1(S), expm1(-S), Vt, O)`` with ``ue = u_max h`` and ``V = O * Vt``."""
+    h = torch.exp(-0.5 * torch.diagonal(S))
+    ue = u_max * h
+    M = ue * torch.sin(m)
+    # E[sin a sin b] = (E cos(a - b) - E cos(a + b)) / 2, minus the product of the means;
+    # symmetric S gives an exactly symmetric V (cos is even)
+    dm, sm = m[:, None] - m[None, :], m[:, None] + m[None, :]
+    cd, cs = torch.cos(dm), torch.cos(sm)
+    e1, e2 = torch.expm1(S), torch.expm1(-S)
+    Vt = e1 * cd - e2 * cs
+    O = 0.5 * torch.outer(ue, ue)
+    V = O * Vt
+    # Stein's lemma: Cov[x, sin x_j] = S[:, j] E[cos x_j]
+    C = torch.diag(ue * torch.cos(m))
+    return M, V, C, h, ue, dm, sm, cd, cs, e1, e2, Vt, O
+
+
+class _SinMomentMatch(torch.autograd.Function):
+    """:func:`sin_moment_match` in one autograd node (its ~20 ops cost more through autograd
+    than its hand-written backward does)."""
+
+    @staticmethod
+    def forward(
+        ctx: torch.autograd.function.FunctionCtx,
+        u_max: torch.Tensor,
+        m: torch.Tensor,
+        S: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        M, V, C, *inter = _sin_moments(u_max, m, S)
+        ctx.save_for_backward(u_max, m, S, *inter)
+        return M, V, C
+
+    @staticmethod
+    def backward(
+        ctx: torch.autograd.function.FunctionCtx,
+        gM: torch.Tensor,
+        gV: torch.Tensor,
+        gC: torch.Tensor,
+    ) -> tuple[torch.Tensor | None, ...]:
+        saved = ctx.saved_tensors  # type: ignore[attr-defined]
+        u_max, m, S, h, ue, dm, sm, cd, cs, e1, e2, Vt, O = saved
+        need = ctx.needs_input_grad  # type: ignore[attr-defined]
+        if torch.is_grad_enabled():  # create_graph: differentiate the plain ops
+            return _vjp_by_autograd(_sin_plain, (u_max, m, S), (gM, gV, gC), need)
+        H = gV * O  # d/dVt, Vt = e1 cos(m_i - m_j) - e2 cos(m_i + m_j)
+        gO = gV * Vt
+        gCd = torch.diagonal(gC)
+        sin_m, cos_m = torch.sin(m), torch.cos(m)
+        g_ue = gM * sin_m + gCd * cos_m + 0.5 * ((gO + gO.T) @ ue)
+        gm = ue * (gM * cos_m - gCd * sin_m)
+        g_sm = H * e2 * torch.sin(sm)
+        gm = gm + g_sm.sum(1) + g_sm.sum(0)
+        if m.shape[0] > 1:  # sin(m_i - m_i) = 0
+            g_dm = H * e1 * torch.sin(dm)
+            gm = gm - g_dm.sum(1) + g_dm.sum(0)
+        gS = H * ((e1 + 1.0) * cd + (e2 + 1.0) * cs)  # d expm1(+-S) = +-exp(+-S)
+        gS = gS - torch.diag(0.5 * g_ue * ue)  # ue = u_max exp(-diag(S) / 2)
+        return g_ue * h if need[0] else None, gm, gS
+
+
+def _sin_plain(
+    u_max: torch.Tensor, m: torch.Tensor, S: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    M, V, C = _sin_moments(u_max, m, S)[:3]
+    return M, V, C
 
 
 def sin_moment_match(
@@ -325,16 +619,10 @@ def sin_moment_match(
     :return: ``(M, V, C)``: mean ``(F,)``, covariance ``(F, F)`` and ``S^{-1} Cov[x, u]``
         ``= diag(u_max exp(-S_ii/2) cos m_i)``, shape ``(F, F)``.
     """
-    ue = u_max * torch.exp(-0.5 * torch.diagonal(S))
-    M = ue * torch.sin(m)
-    # E[sin a sin b] = (E cos(a - b) - E cos(a + b)) / 2, minus the product of the means;
-    # symmetric S gives an exactly symmetric V (cos is even)
-    dm, sm = m[:, None] - m[None, :], m[:, None] + m[None, :]
-    V = torch.expm1(S) * torch.cos(dm) - torch.expm1(-S) * torch.cos(sm)
-    V = 0.5 * torch.outer(ue, ue) * V
-    # Stein's lemma: Cov[x, sin x_j] = S[:, j] E[cos x_j]
-    C = torch.diag(ue * torch.cos(m))
-    return M, V, C
+    if torch.is_grad_enabled() and (u_max.requires_grad or m.requires_grad or S.requires_grad):
+        M, V, C = _SinMomentMatch.apply(u_max, m, S)
+        return M, V, C
+    return _sin_plain(u_max, m, S)
 
 
 def squashed_policy_moments(
@@ -395,22 +683,109 @@ def saturating_cost(
     :param return_variance: also return ``Var[c]``.
     :return: ``E[c]`` (scalar), or ``(E[c], Var[c])``.
     """
+    args = (m, S, target, W)
+    if torch.is_grad_enabled() and any(t.requires_grad for t in args):
+        out = _SaturatingCost.apply(*args, return_variance)
+    else:
+        out = _saturating_cost(*args, return_variance)[0]
+    return (out[0], out[1]) if return_variance else out[0]
+
+
+def _saturating_cost(
+    m: torch.Tensor, S: torch.Tensor, target: torch.Tensor, W: torch.Tensor, with_var: bool
+) -> tuple[tuple[torch.Tensor, ...], tuple[torch.Tensor, ...]]:
+    """``(E[c],)`` or ``(E[c], Var[c])``, and per scale ``s`` (1, and 2 for the variance) the
+    ``(r, A^-1 delta, LU, pivots)`` of ``r = E[exp(-s/2 d^T W d)] = |A|^{-1/2} exp(-s/2 delta^T
+    W A^-1 delta)`` with ``A = I + s S W`` (not symmetric, but det(A) > 0 for PSD S, W)."""
+    D = m.shape[-1]
+    eye = torch.eye(D, dtype=S.dtype, device=S.device)
+    delta = m - target
+    SW = S @ W
+    parts: list[torch.Tensor] = []
+    for scale in (1.0, 2.0) if with_var else (1.0,):
+        LU, piv = torch.linalg.lu_factor(torch.add(eye, SW, alpha=scale))
+        a = torch.linalg.lu_solve(LU, piv, delta[:, None])[:, 0]
+        logdet = LU.diagonal().abs().log().sum()  # |A| > 0
+        parts += [torch.exp(-0.5 * scale * (delta @ (W @ a)) - 0.5 * logdet), a, LU, piv]
+    r1 = parts[0]
+    if not with_var:
+        return (1.0 - r1,), tuple(parts)
+    # Var[c] = Var[r] = E[r^2] - E[r]^2 and r^2 is the same form with W -> 2W
+    return (1.0 - r1, parts[4] - r1 * r1), tuple(parts)
+
+
+def _saturating_cost_plain(
+    m: torch.Tensor, S: torch.Tensor, target: torch.Tensor, W: torch.Tensor, with_var: bool
+) -> tuple[torch.Tensor, ...]:
+    """:func:`saturating_cost` in ops autograd can differentiate (twice)."""
     D = m.shape[-1]
     eye = torch.eye(D, dtype=S.dtype, device=S.device)
     delta = m - target
     SW = S @ W
 
     def _expected_r(scale: float) -> torch.Tensor:
-        # E[exp(-scale/2 * d^T W d)] = |I + scale SW|^{-1/2} exp(-scale/2 d^T W (I+scale SW)^{-1} d)
-        A = eye + scale * SW  # not symmetric but det(A) > 0 for PSD S, W
+        A = eye + scale * SW
         y = torch.linalg.solve(A, delta)
         return torch.exp(-0.5 * scale * (delta @ (W @ y)) - 0.5 * torch.linalg.slogdet(A)[1])
 
     r1 = _expected_r(1.0)
-    if not return_variance:
-        return 1.0 - r1
-    # Var[c] = Var[r] = E[r^2] - E[r]^2 and r^2 is the same form with W -> 2W
-    return 1.0 - r1, _expected_r(2.0) - r1 * r1
+    return (1.0 - r1, _expected_r(2.0) - r1 * r1) if with_var else (1.0 - r1,)
+
+
+class _SaturatingCost(torch.autograd.Function):
+    """:func:`saturating_cost` in one autograd node, with a hand-written first derivative."""
+
+    @staticmethod
+    def forward(
+        ctx: torch.autograd.function.FunctionCtx,
+        m: torch.Tensor,
+        S: torch.Tensor,
+        target: torch.Tensor,
+        W: torch.Tensor,
+        with_var: bool,
+    ) -> tuple[torch.Tensor, ...]:
+        out, parts = _saturating_cost(m, S, target, W, with_var)
+        ctx.save_for_backward(m, S, target, W, *parts)
+        ctx.with_var = with_var  # type: ignore[attr-defined]
+        return out
+
+    @staticmethod
+    def backward(
+        ctx: torch.autograd.function.FunctionCtx, *grads: torch.Tensor
+    ) -> tuple[torch.Tensor | None, ...]:
+        m, S, target, W, *parts = ctx.saved_tensors  # type: ignore[attr-defined]
+        need = ctx.needs_input_grad  # type: ignore[attr-defined]
+        with_var = ctx.with_var  # type: ignore[attr-defined]
+        if torch.is_grad_enabled():  # create_graph: differentiate the plain ops
+            fn = lambda m, S, z, W: _saturating_cost_plain(m, S, z, W, with_var)  # noqa: E731
+            return (*_vjp_by_autograd(fn, (m, S, target, W), grads, need), None)
+        # c = 1 - r1, v = r2 - r1^2
+        r1 = parts[0]
+        g_r = [-grads[0] - 2.0 * r1 * grads[1], grads[1]] if with_var else [-grads[0]]
+        gdelta = gS = gW = None
+        for i, g in enumerate(g_r):
+            scale = float(i + 1)
+            r, a, LU, piv = parts[4 * i : 4 * i + 4]
+            gr = g * r
+            # log r = -s/2 delta^T W A^-1 delta - log|A| / 2, A = I + s S W: with B = s W A^-1
+            # (symmetric) and b = B delta, d/d delta = -b, d/dS = (b b^T - B) / 2 and
+            # d/dW = -s (a a^T + S A^-T) / 2, a = A^-1 delta
+            b = scale * (W @ a)
+            gd = -gr * b
+            gdelta = gd if gdelta is None else gdelta + gd
+            if need[1] or need[3]:
+                Ainv = torch.linalg.lu_solve(
+                    LU, piv, torch.eye(a.shape[0], dtype=a.dtype, device=a.device)
+                )
+                if need[1]:
+                    gs = (0.5 * gr) * (torch.outer(b, b) - scale * (W @ Ainv))
+                    gS = gs if gS is None else gS + gs
+                if need[3]:
+                    gw = (-0.5 * scale * gr) * (torch.outer(a, a) + S @ Ainv.T)
+                    gW = gw if gW is None else gW + gw
+        assert gdelta is not None
+        gz = -gdelta if need[2] else None
+        return gdelta if need[0] else None, gS, gz, gW, None
 
 
 def propagate_step(
@@ -457,8 +832,7 @@ def rollout(
     :param checkpoint: recompute each step in the backward pass (``torch.utils.checkpoint``), so
         that autograd keeps one step rather than the whole horizon (ignored when grad mode is
         off). Rarely worth it with :func:`gp_moment_match`, whose backward keeps only
-        ``O(n (D E + E^2))`` per step and recomputes the ``(n, n)`` blocks itself; it costs
-        ~1.7x the time.
+        ``O(n (D^2 + D E^2))`` per step (never an ``(n, n)`` block); it costs ~2.2x the time.
     :return: ``(means (H+1, D), covs (H+1, D, D), costs (H,) or None)``.
     """
 

@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 import torch
 
+import pi_pilco.moment_matching as mm
 from pi_pilco.moment_matching import (
     GPMomentParams,
     gp_moment_match,
@@ -317,6 +318,87 @@ def test_analytic_backward_matches_autograd(with_iK: bool) -> None:
         torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
 
 
+def _moments_and_grads(
+    p: GPMomentParams,
+    m: torch.Tensor,
+    S: torch.Tensor,
+    analytic_grad: bool,
+    which: list[str] | None = None,
+) -> tuple[list[torch.Tensor], tuple[torch.Tensor, ...]]:
+    """Moments and the gradients of a random cotangent for the inputs named in ``which``."""
+    base = {"m": m, "S": S, "beta": p.beta, "lengthscales": p.lengthscales}
+    base |= {"signal_variance": p.signal_variance, "X": p.X}
+    if p.iK is not None:
+        base["iK"] = p.iK
+    which = list(base) if which is None else which
+    t = {k: (v.clone().requires_grad_() if k in which else v.clone()) for k, v in base.items()}
+    params = GPMomentParams(t["X"], t["beta"], t.get("iK"), t["lengthscales"], t["signal_variance"])
+    out = gp_moment_match(params, t["m"], t["S"], analytic_grad=analytic_grad)
+    ct = _gen(64)
+    loss = torch.stack([(o * torch.randn(o.shape, generator=ct, dtype=DT)).sum() for o in out])
+    return [o.detach() for o in out], torch.autograd.grad(loss.sum(), [t[k] for k in which])
+
+
+@pytest.mark.parametrize("block", [1, 600, None], ids=["rows1", "rows4", "default"])
+@pytest.mark.parametrize("with_iK", [True, False], ids=["gp", "rbf"])
+def test_blocked_pair_products(
+    with_iK: bool, block: int | None, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The pair matrices are made in blocks of rows (one row, 4 rows with a remainder, all at
+    once): moments and gradients agree with autograd through the unblocked forward."""
+    if block is not None:
+        monkeypatch.setattr(mm, "_BLOCK", block)
+    p = _make_gp(n=25, D=3, E=3, seed=66, with_iK=with_iK)
+    g = _gen(67)
+    m = 0.3 * torch.randn(3, generator=g, dtype=DT)
+    S = _rand_cov(3, 0.6, g)
+    out_a, grads_a = _moments_and_grads(p, m, S, analytic_grad=True)
+    out_b, grads_b = _moments_and_grads(p, m, S, analytic_grad=False)
+    for a, b in zip([*out_a, *grads_a], [*out_b, *grads_b], strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+    with torch.no_grad():  # the forward without the products for the backward
+        for a, b in zip(gp_moment_match(p, m, S), out_b, strict=True):
+            torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize(("E", "D"), [(1, 3), (3, 3), (1, 5)])
+@pytest.mark.parametrize("with_iK", [True, False], ids=["gp", "rbf"])
+def test_backward_of_a_subset_of_inputs(with_iK: bool, E: int, D: int) -> None:
+    """Only some inputs need gradients (the GP's m and S in policy optimisation; the policy's
+    centres, weights and lengthscales): those gradients are unchanged. D = 5 > E + 2P uses the
+    other form of the quadratic forms."""
+    p = _make_gp(n=20, D=D, E=E, seed=68, with_iK=with_iK)
+    g = _gen(69)
+    m = 0.3 * torch.randn(D, generator=g, dtype=DT)
+    S = _rand_cov(D, 0.6, g)
+    subsets = [["m", "S"], ["X", "beta", "lengthscales"], ["beta"], ["signal_variance"]]
+    if with_iK:
+        subsets.append(["iK", "S"])
+    for which in subsets:
+        _, grads_a = _moments_and_grads(p, m, S, analytic_grad=True, which=which)
+        _, grads_b = _moments_and_grads(p, m, S, analytic_grad=False, which=which)
+        for a, b in zip(grads_a, grads_b, strict=True):
+            torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+
+
+def test_cached_weights_follow_in_place_changes() -> None:
+    """beta beta^T - iK is cached on the parameters; changing beta or iK in place refreshes it."""
+    p = _make_gp(n=15, D=3, E=2, seed=70)
+    assert p.iK is not None
+    m, S = torch.zeros(3, dtype=DT), _rand_cov(3, 0.5, _gen(71))
+    gp_moment_match(p, m, S)
+    with torch.no_grad():
+        p.beta.mul_(1.5)
+    fresh = GPMomentParams(p.X, p.beta.clone(), p.iK.clone(), p.lengthscales, p.signal_variance)
+    for a, b in zip(gp_moment_match(p, m, S), gp_moment_match(fresh, m, S), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    with torch.no_grad():
+        p.iK.mul_(0.5)
+    fresh = GPMomentParams(p.X, p.beta.clone(), p.iK.clone(), p.lengthscales, p.signal_variance)
+    for a, b in zip(gp_moment_match(p, m, S), gp_moment_match(fresh, m, S), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+
 def test_far_from_data_gives_prior() -> None:
     """Far from the data Q and q underflow: the moments are the prior's, finite and fast."""
     p = _make_gp(n=30, D=3, E=2, seed=65)
@@ -342,6 +424,50 @@ def test_gradcheck_sin_and_cost() -> None:
     assert torch.autograd.gradcheck(
         lambda m, L, z: saturating_cost(m, _S_from_L(L), z, W, return_variance=True), (m, L, z)
     )
+
+
+def test_sin_and_cost_backward_match_autograd_and_gradgradcheck() -> None:
+    """The one-node sine and cost match autograd through their plain ops (all inputs, F = 1
+    and correlated F = 2, both cost outputs) and stay twice differentiable."""
+    g = _gen(63)
+    for F in (1, 2):
+        m = torch.randn(F, generator=g, dtype=DT).requires_grad_()
+        L = (0.5 * torch.randn(F, F, generator=g, dtype=DT)).requires_grad_()
+        u_max = (1.0 + torch.rand(F, generator=g, dtype=DT)).requires_grad_()
+        inputs = (u_max, m, L)
+        ct = [torch.randn(s, generator=g, dtype=DT) for s in [(F,), (F, F), (F, F)]]
+
+        def sin_out(u, m, L, plain: bool = False):
+            return (mm._sin_plain if plain else sin_moment_match)(u, m, _S_from_L(L))
+
+        for a, b in zip(
+            torch.autograd.grad(sin_out(*inputs), inputs, ct),
+            torch.autograd.grad(sin_out(*inputs, plain=True), inputs, ct),
+            strict=True,
+        ):
+            torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-14)
+        assert torch.autograd.gradgradcheck(sin_out, inputs)
+    D = 3
+    m = torch.randn(D, generator=g, dtype=DT).requires_grad_()
+    L = (0.5 * torch.randn(D, D, generator=g, dtype=DT)).requires_grad_()
+    z = torch.randn(D, generator=g, dtype=DT).requires_grad_()
+    A = torch.randn(D, 2, generator=g, dtype=DT).requires_grad_()  # singular W = A A^T
+    inputs = (m, L, z, A)
+
+    def cost_out(m, L, z, A, plain: bool = False):
+        if plain:
+            return mm._saturating_cost_plain(m, _S_from_L(L), z, A @ A.T, True)
+        return saturating_cost(m, _S_from_L(L), z, A @ A.T, return_variance=True)
+
+    ct = [torch.tensor(0.7, dtype=DT), torch.tensor(-1.3, dtype=DT)]
+    for a, b in zip(
+        torch.autograd.grad(cost_out(*inputs), inputs, ct),
+        torch.autograd.grad(cost_out(*inputs, plain=True), inputs, ct),
+        strict=True,
+    ):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-13)
+    assert torch.autograd.gradcheck(cost_out, inputs)
+    assert torch.autograd.gradgradcheck(cost_out, inputs)
 
 
 def _rollout_problem():
