@@ -17,6 +17,7 @@ import pytest
 import torch
 
 import pi_pilco.moment_matching as mm
+from pi_pilco import _gp_kernels
 from pi_pilco.moment_matching import (
     GPMomentParams,
     gp_moment_match,
@@ -347,7 +348,7 @@ def test_blocked_pair_products(
     """The pair matrices are made in blocks of rows (one row, 4 rows with a remainder, all at
     once): moments and gradients agree with autograd through the unblocked forward."""
     if block is not None:
-        monkeypatch.setattr(mm, "_BLOCK", block)
+        monkeypatch.setattr(_gp_kernels, "_BLOCK", block)
     p = _make_gp(n=25, D=3, E=3, seed=66, with_iK=with_iK)
     g = _gen(67)
     m = 0.3 * torch.randn(3, generator=g, dtype=DT)
