@@ -20,13 +20,15 @@ import pi_mdp
 from benchmarks._io import RESULTS_DIR, command_line, machine, write_json_atomic
 
 
-def best_of(fn: Callable[[], object], repeats: int) -> float:
-    """Best wall time of ``repeats`` calls (the least disturbed by the rest of the machine)."""
+def best_of(
+    fn: Callable[[], object], repeats: int, clock: Callable[[], float] = time.perf_counter
+) -> float:
+    """Best time of ``repeats`` calls (the least disturbed by the rest of the machine)."""
     times = []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start = clock()
         fn()
-        times.append(time.perf_counter() - start)
+        times.append(clock() - start)
     return min(times)
 
 
@@ -60,6 +62,9 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
 
     t_one = best_of(lambda: transform.observation_to_pi(obs, one_context), 7)
     t_rows = best_of(lambda: transform.observation_to_pi(obs, per_row), 7)
+    # CPU time of this process: what the transform costs when it has a core to itself
+    cpu_one = best_of(lambda: transform.observation_to_pi(obs, one_context), 7, time.process_time)
+    cpu_rows = best_of(lambda: transform.observation_to_pi(obs, per_row), 7, time.process_time)
     natural = per_step_cost(gym.make("pi_mdp/Pendulum-v0"), args.steps)
     wrapped = per_step_cost(pi_mdp.PiMDPWrapper(gym.make("pi_mdp/Pendulum-v0")), args.steps)
 
@@ -69,13 +74,21 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
         "n_observations": args.n,
         "phi_pi_one_context_ms": 1e3 * t_one,
         "phi_pi_context_per_row_ms": 1e3 * t_rows,
+        "phi_pi_one_context_cpu_ms": 1e3 * cpu_one,
+        "phi_pi_context_per_row_cpu_ms": 1e3 * cpu_rows,
         "natural_step_us": 1e6 * natural,
         "wrapped_step_us": 1e6 * wrapped,
         "wrapper_added_us_per_step": 1e6 * (wrapped - natural),
         "goals": {"phi_pi_ms": 50.0, "wrapper_added_us_per_step": 20.0},
     }
     write_json_atomic(args.out, result)
-    for key in ("phi_pi_one_context_ms", "phi_pi_context_per_row_ms", "wrapper_added_us_per_step"):
+    for key in (
+        "phi_pi_one_context_ms",
+        "phi_pi_context_per_row_ms",
+        "phi_pi_one_context_cpu_ms",
+        "phi_pi_context_per_row_cpu_ms",
+        "wrapper_added_us_per_step",
+    ):
         print(f"{key:32s} {result[key]:8.2f}")
     return result
 
