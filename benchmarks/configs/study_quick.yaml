@@ -1,5 +1,5 @@
-# A few-minute version of the study: Π-PILCO vs PILCO on the pendulum, one seed, fewer
-# evaluation episodes and a shorter policy optimisation.
+# A few-minute version of the study: Π-PILCO vs PILCO on the pendulum, one seed, the paper's
+# PILCO settings, fewer evaluation episodes per context (10 instead of 100).
 systems: [pendulum]
 algos:
   pilco: {variants: [natural, pi], seeds: [0]}
@@ -8,8 +8,4 @@ eval:
   seed: 12345
   steps: 200
   grids: [mass_length, length, mass]
-overrides:
-  pilco:
-    pendulum:
-      model: {policy_iterations: 40, gp_iterations: 50}
-      train: {max_episodes: 6}
+overrides: {}
