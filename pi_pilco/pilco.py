@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, ClassVar, TypeVar, cast
 
@@ -23,6 +23,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import VecEnv
 
+from pi_pilco.angles import AngleLayout, angle_rollout, initial_state_distribution
 from pi_pilco.common import EnvCost, check_spaces, env_cost
 from pi_pilco.gp_model import GPDynamicsModel, MomentParams
 from pi_pilco.logging import log_iteration
@@ -70,6 +71,17 @@ class PiPILCO(BaseAlgorithm):
     :param cost_weight: its weight matrix W (default: the env's ``reward_weight``).
     :param initial_state_samples: resets sampled to estimate the initial state distribution.
     :param checkpoint: recompute rollout steps in the backward pass (memory O(one step)).
+    :param angle_observations: ``(cos index, sin index)`` of each angle held in the observation
+        as a cosine-sine pair, or None. With it the model state holds θ itself (unwrapped along
+        episodes; the GP predicts Δθ) and is augmented with ``(sin θ, cos θ)`` by exact moment
+        matching for the GP inputs, the policy inputs and the cost (MATLAB PILCO's ``gTrig``,
+        see :mod:`pi_pilco.angles`). The policy still acts on observations. None (default):
+        the model state is the observation.
+    :param policy_restarts: after optimising the current policy, optimise this many fresh
+        random initialisations too (drawn around all data so far) and keep the policy of the
+        best predicted return. It gets the optimisation out of local optima that warm starts
+        keep it in (e.g. a cart-pole policy whose lengthscales for the angle grew so large that
+        it ignores the angle and spins the pole); each costs one more optimisation.
     :param policy_kwargs: keyword arguments of the policy (e.g. ``n_basis``).
     :param tensorboard_log: TensorBoard log folder, or None.
     :param verbose: 0 silent, 1 one table per iteration, 2 debug.
@@ -99,6 +111,8 @@ class PiPILCO(BaseAlgorithm):
         cost_weight: Any | None = None,
         initial_state_samples: int = 200,
         checkpoint: bool = False,
+        angle_observations: Sequence[Sequence[int]] | None = None,
+        policy_restarts: int = 0,
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
         verbose: int = 0,
@@ -156,6 +170,15 @@ class PiPILCO(BaseAlgorithm):
         self.cost_weight = None if cost_weight is None else np.asarray(cost_weight, dtype=float)
         self.initial_state_samples = initial_state_samples
         self.checkpoint = checkpoint
+        self.angle_observations: list[tuple[int, int]] | None = (
+            None
+            if angle_observations is None
+            else [(int(c), int(s)) for c, s in angle_observations]
+        )
+        self.angle_layout: AngleLayout | None = None
+        if not isinstance(policy_restarts, int) or policy_restarts < 0:
+            raise ValueError(f"policy_restarts must be an integer >= 0, got {policy_restarts!r}")
+        self.policy_restarts = policy_restarts
         # training data at the model's control interval, in model units
         self.inputs = np.zeros((0, 0))
         self.targets = np.zeros((0, 0))
@@ -184,28 +207,54 @@ class PiPILCO(BaseAlgorithm):
         )
         obs_dim = self.policy.obs_dim
         act_dim = self.policy.action_dim
+        self.angle_layout = (
+            None
+            if self.angle_observations is None
+            else AngleLayout.make(obs_dim, self.angle_observations)
+        )
+        state_dim = self.state_dim
         self.dynamics = GPDynamicsModel(
             obs_dim + act_dim,
-            obs_dim,
+            state_dim,
             sparse_threshold=self.sparse_threshold,
             num_inducing=self.num_inducing,
             seed=0 if self.seed is None else self.seed,
         )
         self.inputs = np.zeros((0, obs_dim + act_dim))
-        self.targets = np.zeros((0, obs_dim))
+        self.targets = np.zeros((0, state_dim))
         seed = 0 if self.seed is None else self.seed
         self._np_rng = np.random.default_rng(seed)
         self._torch_gen = torch.Generator().manual_seed(seed)
         if self.env is not None:
-            self.cost = env_cost(self.env, obs_dim, self.cost_target, self.cost_weight)
+            self._set_cost()
+
+    @property
+    def state_dim(self) -> int:
+        """Entries of the model state: the observation's, less one per angle pair."""
+        if self.angle_layout is None:
+            return self.policy.obs_dim
+        return self.angle_layout.state_dim
+
+    def _set_cost(self) -> None:
+        assert self.env is not None
+        self.cost = env_cost(self.env, self.policy.obs_dim, self.cost_target, self.cost_weight)
+        if self.angle_layout is not None:
+            # a (cos, sin) pair must reach the model as it is: Π units scale it by 1 (it is
+            # dimensionless), any other scale would break cos² + sin² = 1
+            idx = [i for pair in self.angle_layout.pairs for i in pair]
+            if not torch.allclose(self.cost.to_natural[idx], torch.ones(len(idx), dtype=DTYPE)):
+                raise ValueError(
+                    f"angle_observations {self.angle_layout.pairs}: these observations are "
+                    f"scaled by {self.cost.to_natural[idx].tolist()} in model units; a "
+                    "(cos, sin) pair must be dimensionless"
+                )
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         """Attach a new env (same spaces); its cost and Π transform are re-read, and again at
         the start of each :meth:`learn` (after the env's reset, which re-reads its context)."""
         check_spaces(env.observation_space, env.action_space)
         super().set_env(env, force_reset=force_reset)
-        assert self.env is not None
-        self.cost = env_cost(self.env, self.policy.obs_dim, self.cost_target, self.cost_weight)
+        self._set_cost()
 
     def set_random_seed(self, seed: int | None = None) -> None:
         """Seed numpy, torch, the env and the action space (SB3 semantics)."""
@@ -222,8 +271,13 @@ class PiPILCO(BaseAlgorithm):
         # PILCO needs the initial state distribution; sample resets rather than trust a few
         # episode starts (their empirical covariance would be rank-deficient)
         samples = np.stack([_first_obs(env.reset()) for _ in range(self.initial_state_samples)])
-        mean = torch.as_tensor(samples.mean(0), dtype=DTYPE)
-        cov = torch.as_tensor(np.cov(samples.T).reshape(len(mean), len(mean)), dtype=DTYPE)
+        if self.angle_layout is not None:
+            mean_z, cov_z = initial_state_distribution(samples, self.angle_layout)
+            mean = torch.as_tensor(mean_z, dtype=DTYPE)
+            cov = torch.as_tensor(cov_z, dtype=DTYPE)
+        else:
+            mean = torch.as_tensor(samples.mean(0), dtype=DTYPE)
+            cov = torch.as_tensor(np.cov(samples.T).reshape(len(mean), len(mean)), dtype=DTYPE)
         self.init_mean = mean
         self.init_cov = cov + 1e-8 * torch.eye(len(mean), dtype=DTYPE)
 
@@ -261,13 +315,22 @@ class PiPILCO(BaseAlgorithm):
             model_obs.append(obs)
             actions.append(action)
             model_rewards.append(float(reward[0]))
+        trajectory = np.asarray(model_obs, dtype=np.float64)
+        if self.angle_layout is not None:
+            # θ unwrapped along the episode, so that the Δθ targets are continuous; brought
+            # near the predicted start for the plots
+            reference = None
+            if self.init_mean is not None:
+                reference = self.init_mean.numpy()[list(self.angle_layout.angle_state)]
+            states = self.angle_layout.states_of(trajectory, reference)
+        else:
+            states = trajectory
         if actions:
-            states = np.asarray(model_obs, dtype=np.float64)
             acts = np.asarray(actions, dtype=np.float64)
-            self.inputs = np.concatenate([self.inputs, np.hstack([states[:-1], acts])])
+            self.inputs = np.concatenate([self.inputs, np.hstack([trajectory[:-1], acts])])
             self.targets = np.concatenate([self.targets, states[1:] - states[:-1]])
         self.n_episodes += 1
-        self._last_trajectory = np.asarray(model_obs, dtype=np.float64)
+        self._last_trajectory = states
         stats = {
             "env_return": env_return,
             "model_step_return": float(sum(model_rewards)),
@@ -297,12 +360,28 @@ class PiPILCO(BaseAlgorithm):
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Moment-matched prediction from the initial state distribution (model units).
 
+        With ``angle_observations`` the means and covariances are of the model state (θ in
+        place of each cosine-sine pair), see :mod:`pi_pilco.angles`.
+
         :param horizon: model steps (default: the training horizon).
         :return: means ``(H+1, D)``, covariances ``(H+1, D, D)``, expected costs ``(H,)``.
         """
         if self.init_mean is None or self.init_cov is None or self.cost is None:
             raise RuntimeError("call learn() first: the model has no data or no env")
         dynamics = self._dynamics_moments(self.dynamics.moment_params())
+        if self.angle_layout is not None:
+            means, covs, costs = angle_rollout(
+                self.init_mean,
+                self.init_cov,
+                self.angle_layout,
+                self.policy.moment_match,
+                dynamics,
+                horizon or self.horizon,
+                cost=self.cost.expected_cost,
+                checkpoint=self.checkpoint and torch.is_grad_enabled(),
+            )
+            assert costs is not None
+            return means, covs, costs
         means, covs, costs = rollout(
             self.init_mean,
             self.init_cov,
@@ -324,6 +403,30 @@ class PiPILCO(BaseAlgorithm):
         self._policy_initialised = True
 
     def _optimise_policy(self) -> dict[str, Any]:
+        """Optimise from the current policy, then from ``policy_restarts`` fresh random
+        initialisations (drawn around all data so far); keep the best predicted return."""
+        result = self._lbfgs_policy()
+        if self.policy_restarts < 1:
+            return result
+        tried = [result["best_loss"]]
+        for _ in range(self.policy_restarts):
+            kept = [p.detach().clone() for p in self.policy.parameters()]
+            self._initialise_policy()
+            other = self._lbfgs_policy()
+            tried.append(other["best_loss"])
+            seconds = result["seconds"] + other["seconds"]
+            nonfinite = result["nonfinite"] + other["nonfinite"]
+            if other["best_loss"] < result["best_loss"]:
+                result = other
+            else:
+                with torch.no_grad():
+                    for p, k in zip(self.policy.parameters(), kept, strict=True):
+                        p.copy_(k)
+            result = {**result, "seconds": seconds, "nonfinite": nonfinite}
+        result["restart_losses"] = tried
+        return result
+
+    def _lbfgs_policy(self) -> dict[str, Any]:
         """L-BFGS on the predicted return; a NaN/inf objective restores the best parameters."""
         params = list(self.policy.parameters())
         losses: list[float] = []
@@ -396,7 +499,7 @@ class PiPILCO(BaseAlgorithm):
         callback.on_training_start(locals(), globals())
         assert self.env is not None
         # the env was reset: its context (and so Φ_Π⁻¹ for the cost) is the training context
-        self.cost = env_cost(self.env, self.policy.obs_dim, self.cost_target, self.cost_weight)
+        self._set_cost()
         if self.init_mean is None:
             self._estimate_initial_state(self.env)
         keep_going = True

@@ -42,6 +42,7 @@ _HYPERPARAMETERS = (
     "num_inducing",
     "initial_state_samples",
     "checkpoint",
+    "angle_observations",
     "seed",
 )
 

@@ -286,3 +286,80 @@ def test_set_env():
     model.learn(10, reset_num_timesteps=False)
     assert model.cost.context["l"] == 0.5
     assert model.num_timesteps == STEPS + 10
+
+
+def cartpole(pi: bool = True):
+    env = gym.make("pi_mdp/CartpoleSwingup-v0")
+    return pi_mdp.PiMDPWrapper(env) if pi else env
+
+
+@pytest.mark.parametrize("pi", [True, False])
+def test_angle_observations_run_and_round_trip(tmp_path, pi):
+    env = cartpole(pi)
+    model = small_model(env, angle_observations=[(1, 2)])
+    model.learn(STEPS)
+    # GP inputs are observations and actions, targets Δ(x, θ, ẋ, θ̇) with θ unwrapped
+    assert model.inputs.shape == (15, 6) and model.targets.shape == (15, 4)
+    obs, nxt = model.inputs[:, :5], np.vstack([model.inputs[1:, :5], model.inputs[-1:, :5]])
+    dtheta = np.arctan2(nxt[:, 2], nxt[:, 1]) - np.arctan2(obs[:, 2], obs[:, 1])
+    dtheta = np.angle(np.exp(1j * dtheta))
+    same_episode = np.arange(15) % 5 != 4
+    np.testing.assert_allclose(model.targets[same_episode, 1], dtheta[same_episode], atol=1e-5)
+    np.testing.assert_allclose(
+        model.targets[same_episode][:, [0, 2, 3]],
+        (nxt - obs)[same_episode][:, [0, 3, 4]],
+        atol=1e-6,
+    )
+    # the hanging start is one cluster at θ ≈ π (not split across ±π)
+    assert abs(float(model.init_mean[1]) - np.pi) < 0.05
+    assert float(model.init_cov[1, 1]) < 0.05
+    with torch.no_grad():
+        means, covs, costs = model.predict_trajectory()
+    assert means.shape == (6, 4) and covs.shape == (6, 4, 4) and costs.shape == (5,)
+    assert torch.isfinite(costs).all() and ((costs >= 0) & (costs <= 1)).all()
+    assert len(model.history) == 3 and "predicted_return" in model.history[-1]
+    # the policy acts on observations
+    probe = np.random.default_rng(0).normal(size=(20, 5)).astype(np.float32)
+    actions, _ = model.predict(probe)
+    assert actions.shape == (20, 1)
+    model.save(tmp_path / "cart")
+    for loaded in (PiPILCO.load(tmp_path / "cart.zip"), PiPILCO.load(tmp_path / "cart", env=env)):
+        assert loaded.angle_observations == [(1, 2)]
+        assert loaded.targets.shape == (15, 4)
+        np.testing.assert_array_equal(loaded.predict(probe)[0], actions)
+    loaded = PiPILCO.load(tmp_path / "cart.zip", env=env)
+    with torch.no_grad():
+        again = loaded.predict_trajectory()
+    for a, b in zip(again, (means, covs, costs), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    loaded.learn(10, reset_num_timesteps=False)
+    assert loaded.num_timesteps == STEPS + 10 and loaded.targets.shape == (20, 4)
+
+
+def test_angle_observations_on_the_pendulum_and_bad_pairs():
+    model = small_model(pendulum(), angle_observations=[(0, 1)]).learn(STEPS)
+    assert model.targets.shape == (15, 2) and model.inputs.shape == (15, 4)
+    assert model.predict_trajectory()[0].shape == (6, 2)
+    for bad in ([(0, 0)], [(0, 3)], [(0, 1), (1, 2)]):
+        with pytest.raises(ValueError, match="angle_observations"):
+            PiPILCO("RBFPolicy", pendulum(), angle_observations=bad)
+
+
+def test_angle_observations_default_is_the_plain_model():
+    model = small_model(pendulum())
+    assert model.angle_observations is None and model.angle_layout is None
+    model.learn(STEPS)
+    assert model.targets.shape == (15, 3)
+    np.testing.assert_array_equal(model.targets[:4], model.inputs[1:5, :3] - model.inputs[:4, :3])
+
+
+def test_policy_restarts_keep_the_best_policy():
+    model = small_model(cartpole(), angle_observations=[(1, 2)], policy_restarts=2).learn(STEPS)
+    result = model._optimise_policy()
+    assert len(result["restart_losses"]) == 3
+    assert result["best_loss"] == min(result["restart_losses"])
+    with torch.no_grad():
+        loss = float(model.predict_trajectory()[2].sum())
+    assert loss == pytest.approx(result["best_loss"], rel=1e-9, abs=1e-12)
+    with pytest.raises(ValueError, match="policy_restarts"):
+        PiPILCO("RBFPolicy", pendulum(), policy_restarts=-1)
