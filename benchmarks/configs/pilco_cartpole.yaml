@@ -1,14 +1,22 @@
-# PILCO / Π-PILCO on the contextual cart-pole swing-up: control every 0.1 s, 4 s horizon.
+# PILCO / Π-PILCO on the contextual cart-pole swing-up: control every 0.1 s, 4 s episodes,
+# a 6 s prediction horizon (longer than the episode, so that a policy that swings the pole
+# through upright without catching it is penalised). The pole angle θ is kept in the model
+# state and augmented with (sin θ, cos θ) by exact trigonometric moment matching (MATLAB
+# PILCO's gTrig): with the raw (cos θ, sin θ) observations the GP is accurate but the
+# policy converges to swinging through upright. Settings chosen on seeds 0-2 (natural) and
+# 0-1 (Π) in session 2's tuning runs, see docs/pilco.md.
 env: pi_mdp/CartpoleSwingup-v0
 model:
-  horizon: 40
+  horizon: 60
   action_repeat: 2
+  episode_steps: 80
   n_random_episodes: 1
-  policy_iterations: 100
+  policy_iterations: 150
   gp_iterations: 100
-  policy_kwargs: {n_basis: 30}
+  angle_observations: [[1, 2]]   # (cos θ, sin θ) at observation indices 1 and 2
+  policy_kwargs: {n_basis: 50}
 train:
-  max_episodes: 5           # 5 x 4 s = 20 s of interaction at most
+  max_episodes: 10          # 1 random + 9 learned = 40 s of interaction at most
   success_target: 0.9
 eval:
   n_episodes: 100
