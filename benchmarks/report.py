@@ -62,6 +62,7 @@ def _per_seed(record: dict[str, Any]) -> dict[str, Any]:
         "curve": controllable_area_curve(returns, r_train, TAUS),
         "frac_strict": float(np.mean(strict >= 0.9)),
         "gap": float(np.mean(r_train - returns)),
+        "solved_nominal": bool(strict[nominal] >= 0.9),
     }
 
 
@@ -88,6 +89,7 @@ def aggregate(groups: dict[Group, dict[int, dict[str, Any]]]) -> dict[Group, dic
                 "r_train": bootstrap_ci([p["r_train"] for p in per]),
                 "gap": bootstrap_ci([p["gap"] for p in per]),
                 "n_seeds": len(per),
+                "n_solved_nominal": int(sum(p["solved_nominal"] for p in per)),
             }
         out[group] = entry
     return out
@@ -111,6 +113,7 @@ def headline_rows(agg: dict[Group, dict[str, Any]]) -> list[dict[str, Any]]:
                 "algo": algo,
                 "variant": variant,
                 "seeds": g["n_seeds"],
+                "solved at c_train": f"{g['n_solved_nominal']}/{g['n_seeds']}",
                 "S(0.9)": _fmt(g["s09"]),
                 "strict>=0.9": _fmt(g["frac_strict"]),
                 "R(c_train)": _fmt(g["r_train"], 1),
@@ -183,7 +186,11 @@ def write_report(root: Path, command: str, figures: bool = True) -> Path:
         "",
         "S(0.9): fraction of the grid where the mean return is at least 0.9 of the return at "
         "the training context; strict>=0.9: fraction of grid cells whose strict success rate is "
-        "at least 0.9. Means over training seeds with 95 % bootstrap intervals.",
+        "at least 0.9. Means over training seeds with 95 % bootstrap intervals. solved at "
+        "c_train: seeds whose strict success at the training context is at least 0.9. S(τ) is "
+        "relative to the return at the training context, so a seed that fails there (R(c_train) "
+        "near 0) scores a high S(τ) by doing equally badly everywhere: read S(τ) together with "
+        "the solved column and R(c_train).",
         "",
         _markdown_table(rows),
         "",

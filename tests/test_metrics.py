@@ -95,3 +95,39 @@ def test_bad_inputs():
         evaluate(lambda o: o, "Pendulum-v1", [{}])
     with pytest.raises(ValueError, match=r"unknown context name\(s\) \['mass'\]"):
         evaluate(lambda o: o, "pi_mdp/Pendulum-v0", [{"mass": 2.0}])
+
+
+def _grid_record(returns: np.ndarray, strict: np.ndarray) -> dict:
+    """A 3 × 3 mass × length evaluation record with the nominal context at the centre."""
+    mults = [0.5, 1.0, 1.5]
+    rows = [
+        {"mean_return": float(r), "success_strict": float(s), "success_paper": float(s)}
+        for r, s in zip(returns.ravel(), strict.ravel(), strict=True)
+    ]
+    mass, length = np.meshgrid(mults, mults, indexing="ij")
+    return {
+        "rows": rows,
+        "shape": [3, 3],
+        "mass_multipliers": mass.ravel().tolist(),
+        "length_multipliers": length.ravel().tolist(),
+    }
+
+
+def test_headline_rows_by_hand():
+    from benchmarks.report import aggregate, headline_rows
+
+    solved = _grid_record(
+        np.array([[100, 95, 0], [92, 100, 80], [0, 0, 90]]),
+        np.array([[1, 1, 0], [0, 1, 0], [0, 0, 1]]),
+    )
+    # fails at its own training context: S(0.9) = 1 by doing equally badly everywhere
+    failed = _grid_record(np.full((3, 3), 0.5), np.zeros((3, 3)))
+    groups = {("pendulum", "pilco", "pi"): {0: {"mass_length": solved}, 1: {"mass_length": failed}}}
+    (row,) = headline_rows(aggregate(groups))
+    assert row["seeds"] == 2
+    assert row["solved at c_train"] == "1/2"
+    # S(0.9) per seed: 5/9 (>= 90) and 1; strict >= 0.9 fraction: 4/9 and 0
+    mean_s = float(row["S(0.9)"].split()[0])
+    assert mean_s == pytest.approx((5 / 9 + 1) / 2, abs=5e-3)
+    assert float(row["strict>=0.9"].split()[0]) == pytest.approx(2 / 9, abs=5e-3)
+    assert row["R(c_train)"].startswith("50.2 ")
