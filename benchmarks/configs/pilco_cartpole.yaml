@@ -13,6 +13,7 @@ model:
   n_random_episodes: 1
   policy_iterations: 150
   gp_iterations: 100
+  policy_restarts: 1        # one fresh random policy per episode too (natural seed 0 needs it)
   angle_observations: [[1, 2]]   # (cos θ, sin θ) at observation indices 1 and 2
   policy_kwargs: {n_basis: 50}
 train:

@@ -1,5 +1,8 @@
 # PILCO / Π-PILCO on the contextual pendulum (MATLAB PILCO's setting: control every 0.1 s,
 # 4 s horizon, one random episode). The evaluation runs 10 s: longer than the horizon.
+# policy_restarts: without it 5 of 10 seeds (natural 0, 2, 3; Π 3, 4) stayed in a local
+# optimum for all 40 s (e.g. swing up, hold to the end of the 4 s horizon, fall); with it
+# those 5 seeds solve in 12-24 s (session 2 tuning runs, same seeds).
 env: pi_mdp/Pendulum-v0
 model:
   horizon: 40
@@ -7,6 +10,7 @@ model:
   n_random_episodes: 1
   policy_iterations: 100
   gp_iterations: 100
+  policy_restarts: 1        # also optimise one fresh random policy per episode, keep the better
   policy_kwargs: {n_basis: 30}
 train:
   max_episodes: 10          # 1 random + 9 learned = 40 s of interaction
