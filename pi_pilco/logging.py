@@ -107,6 +107,13 @@ def log_iteration(
             )
         record["predicted_return"] = predicted_return
         record["policy_seconds"] = opt["seconds"]
+        if "restart_losses" in opt:
+            # 1 when a fresh random initialisation beat the warm-started policy
+            warm, *fresh = opt["restart_losses"]
+            won = float(min(fresh) < warm)
+            logger.record("pilco/restart_won", won)
+            logger.record("pilco/warm_start_predicted_return", model.horizon - warm)
+            record["restart_won"] = won
     if "prediction" in info and plots:
         means, covs, _ = info["prediction"]
         names = [f"obs[{i}]" for i in range(means.shape[1])]

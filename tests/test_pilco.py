@@ -355,6 +355,8 @@ def test_angle_observations_default_is_the_plain_model():
 
 def test_policy_restarts_keep_the_best_policy():
     model = small_model(cartpole(), angle_observations=[(1, 2)], policy_restarts=2).learn(STEPS)
+    learned = [h for h in model.history if "predicted_return" in h]
+    assert learned and all(h["restart_won"] in (0.0, 1.0) for h in learned)
     result = model._optimise_policy()
     assert len(result["restart_losses"]) == 3
     assert result["best_loss"] == min(result["restart_losses"])
