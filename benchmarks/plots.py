@@ -142,6 +142,7 @@ def equivariance_data(
         "pi_perturbed": perturbed,
         "natural": natural.tolist(),
         "length_key": length_key,
+        "action_limit": float(np.asarray(env.action_space.high).ravel()[0]),
     }
 
 
@@ -153,6 +154,15 @@ def equivariance(data: dict[str, Any], system: str) -> Any:
     for a, y in data["pi_perturbed"].items():
         axes[0][0].scatter(x, y, s=8, label=f"l × {a}")
     axes[0][0].set_title("Π-PILCO: actions rescale with the pole length", fontsize=9)
+    if "action_limit" in data:  # the Π policy's request, before the natural actuator's clip
+        for sign in (1, -1):
+            axes[0][0].axhline(
+                sign * data["action_limit"],
+                color="grey",
+                lw=0.8,
+                ls=":",
+                label="actuator limit" if sign > 0 else None,
+            )
     xn = np.asarray(data["natural"])
     for a in data["pi_perturbed"]:
         axes[0][1].scatter(xn, xn, s=8, label=f"l × {a}")
@@ -163,6 +173,7 @@ def equivariance(data: dict[str, Any], system: str) -> Any:
         ax.set_xlabel("action at the nominal length (natural units)")
         ax.set_ylabel("action at the perturbed length")
         ax.legend(fontsize=7)
+    axes[0][0].set_ylabel("requested action at the perturbed length")
     fig.suptitle(f"{system}: action equivariance on 100 training states", fontsize=10)
     fig.tight_layout()
     return fig

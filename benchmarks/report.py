@@ -17,6 +17,13 @@ __all__ = ["TAUS", "aggregate", "load_cells", "write_report"]
 
 TAUS = np.linspace(0.0, 1.0, 51)
 Group = tuple[str, str, str]  # system, algo, variant
+_FIGURE_PATTERNS = (
+    "heatmaps_*.png",
+    "control_area_*.png",
+    "learning_curves_*.png",
+    "equivariance_*.png",
+    "equivariance_*.json",
+)
 
 
 def load_cells(root: Path) -> dict[Group, dict[int, dict[str, Any]]]:
@@ -154,6 +161,11 @@ def write_report(root: Path, command: str, figures: bool = True) -> Path:
     }
     write_json_atomic(report / "metrics.json", {"taus": TAUS.tolist(), "groups": metrics})
     figure_paths: list[Path] = []
+    if figures:
+        # figures of systems no longer in the study would be stale
+        for pattern in _FIGURE_PATTERNS:
+            for stale in report.glob(pattern):
+                stale.unlink()
     if figures and agg:
         from benchmarks.plots import all_figures
 

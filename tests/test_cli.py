@@ -67,6 +67,11 @@ def test_reproduce_end_to_end(tmp_path, capsys):
     # the report command alone rebuilds it
     main(["report", str(out), "--no-figures"])
     assert "S(0.9)" in capsys.readouterr().out
+    # figures of a system no longer in the study are removed, not left stale
+    (report / "heatmaps_cartpole.png").write_bytes(b"stale")
+    main(["report", str(out)])
+    assert not (report / "heatmaps_cartpole.png").exists()
+    assert (report / "heatmaps_pendulum.png").exists()
 
 
 def test_resume_does_no_finished_cell_twice(tmp_path, monkeypatch):
