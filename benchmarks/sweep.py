@@ -8,8 +8,13 @@ Ray tasks (``executor="ray"``).
 
 from __future__ import annotations
 
+import ctypes
 import json
 import os
+import shutil
+import signal
+import sys
+import threading
 from collections.abc import Callable, Iterable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass
@@ -155,9 +160,13 @@ def evaluate_cell(cell: Cell, folder: Path, study: dict[str, Any]) -> dict[str, 
 def run_cell(cell: Cell, study: dict[str, Any], root: str) -> str:
     """Train (if needed) and evaluate one cell; returns its key. Safe to call again."""
     folder = Path(root) / "cells" / cell.key
-    folder.mkdir(parents=True, exist_ok=True)
     cfg = cell_config(cell, study)
     record = folder / "train.json"
+    if folder.exists() and not record.exists():
+        # an interrupted training: its logs and any evaluation of an older model would mix
+        # with the new run's, so the cell starts afresh
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True, exist_ok=True)
     if record.exists() and json.loads(record.read_text()).get("config") != cfg:
         raise ConfigError(
             f"{folder} was trained with another config than configs/{cell.algo}_{cell.system}"
@@ -188,6 +197,22 @@ def _init_worker() -> None:
     import torch
 
     torch.set_num_threads(1)
+
+
+def _die_with_parent() -> None:
+    """Worker initialiser: also end when the sweep process ends, however it ends (Linux)."""
+    _init_worker()
+    if sys.platform.startswith("linux"):
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
+
+
+class _TerminatedError(Exception):
+    """SIGTERM received by the sweep process."""
+
+
+def _raise_terminated(signum: int, frame: Any) -> None:
+    raise _TerminatedError(f"signal {signum}")
 
 
 def run_sweep(
@@ -226,23 +251,35 @@ def run_sweep(
                 on_done(cell.key)
         return finished
     finished = []
-    with ProcessPoolExecutor(
-        workers, mp_context=get_context("spawn"), initializer=_init_worker
-    ) as pool:
+    pool = ProcessPoolExecutor(
+        workers, mp_context=get_context("spawn"), initializer=_die_with_parent
+    )
+    in_main = threading.current_thread() is threading.main_thread()  # signals need it
+    previous = signal.signal(signal.SIGTERM, _raise_terminated) if in_main else None
+    try:
         pending: set[Future[str]] = {pool.submit(run_cell, c, study, str(root)) for c in todo}
-        try:
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in done:
-                    key = fut.result()
-                    finished.append(key)
-                    if on_done:
-                        on_done(key)
-        except BaseException:
-            # Ctrl-C or a failed cell: finished cells are on disk; do not start new ones
-            for fut in pending:
-                fut.cancel()
-            raise
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                key = fut.result()
+                finished.append(key)
+                if on_done:
+                    on_done(key)
+    except BaseException as err:
+        # Ctrl-C, SIGTERM or a failed cell: finished cells are on disk; stop the running
+        # ones now (they restart afresh on resume) rather than wait for them
+        processes = list((getattr(pool, "_processes", None) or {}).values())  # no API on 3.11
+        for process in processes:
+            process.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
+        if isinstance(err, _TerminatedError):
+            raise KeyboardInterrupt(str(err)) from err
+        raise
+    else:
+        pool.shutdown()
+    finally:
+        if in_main:
+            signal.signal(signal.SIGTERM, previous)
     return finished
 
 

@@ -1,6 +1,11 @@
 """pi-bench end to end on a tiny pendulum study, resume, bad input, and the Ray executor."""
 
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
 
 import pytest
 import yaml
@@ -175,3 +180,53 @@ def test_a_cell_trained_with_another_config_is_refused(tmp_path):
     changed["overrides"]["pilco"]["pendulum"]["model"]["horizon"] = 6
     with pytest.raises(ConfigError, match="another config"):
         sweep_module.run_cell(cell, changed, str(root))
+
+
+def _children(pid: int) -> set[int]:
+    kids: set[int] = set()
+    task_dir = f"/proc/{pid}/task"
+    try:
+        for task in os.listdir(task_dir):
+            with open(f"{task_dir}/{task}/children") as fh:
+                kids |= {int(k) for k in fh.read().split()}
+    except (FileNotFoundError, ProcessLookupError):
+        pass
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_sigterm_stops_the_workers_and_keeps_no_half_cell(tmp_path):
+    # long enough cells that both workers are mid-training when the sweep is killed
+    path = tiny_study(tmp_path, grids=("length",))
+    study = yaml.safe_load(path.read_text())
+    study["overrides"]["pilco"]["pendulum"]["train"] = {"max_episodes": 200}
+    path.write_text(yaml.safe_dump(study))
+    out = tmp_path / "study"
+    cmd = [sys.executable, "-m", "benchmarks", "reproduce", "--config", str(path)]
+    proc = subprocess.Popen([*cmd, "--out", str(out), "--workers", "2"], stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 120
+    workers: set[int] = set()
+    cells = out / "cells"
+    while time.monotonic() < deadline and proc.poll() is None:
+        workers |= _children(proc.pid)
+        started = [c for c in cells.glob("*") if any(c.rglob("events.out.tfevents*"))]
+        if len(started) == 2:
+            break
+        time.sleep(0.5)
+    assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
+    assert len(workers) >= 2
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=30) == 130
+    deadline = time.monotonic() + 15
+    while time.monotonic() < deadline and any(_alive(w) for w in workers):
+        time.sleep(0.2)
+    assert not any(_alive(w) for w in workers), "sweep workers outlived the sweep"
+    assert not list(cells.glob("*/train.json"))  # nothing half-done looks finished
