@@ -1,5 +1,6 @@
 """pi-bench end to end on a tiny pendulum study, resume, bad input, and the Ray executor."""
 
+import contextlib
 import json
 import os
 import signal
@@ -211,22 +212,32 @@ def test_sigterm_stops_the_workers_and_keeps_no_half_cell(tmp_path):
     path.write_text(yaml.safe_dump(study))
     out = tmp_path / "study"
     cmd = [sys.executable, "-m", "benchmarks", "reproduce", "--config", str(path)]
-    proc = subprocess.Popen([*cmd, "--out", str(out), "--workers", "2"], stderr=subprocess.PIPE)
-    deadline = time.monotonic() + 120
+    proc = subprocess.Popen(
+        [*cmd, "--out", str(out), "--workers", "2"],
+        stderr=subprocess.PIPE,
+        start_new_session=True,  # its own process group, killed whatever the test's outcome
+    )
     workers: set[int] = set()
-    cells = out / "cells"
-    while time.monotonic() < deadline and proc.poll() is None:
-        workers |= _children(proc.pid)
-        started = [c for c in cells.glob("*") if any(c.rglob("events.out.tfevents*"))]
-        if len(started) == 2:
-            break
-        time.sleep(0.5)
-    assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
-    assert len(workers) >= 2
-    proc.send_signal(signal.SIGTERM)
-    assert proc.wait(timeout=30) == 130
-    deadline = time.monotonic() + 15
-    while time.monotonic() < deadline and any(_alive(w) for w in workers):
-        time.sleep(0.2)
-    assert not any(_alive(w) for w in workers), "sweep workers outlived the sweep"
-    assert not list(cells.glob("*/train.json"))  # nothing half-done looks finished
+    try:
+        deadline = time.monotonic() + 120
+        cells = out / "cells"
+        while time.monotonic() < deadline and proc.poll() is None:
+            workers |= _children(proc.pid)
+            started = [c for c in cells.glob("*") if any(c.rglob("events.out.tfevents*"))]
+            if len(started) == 2:
+                break
+            time.sleep(0.5)
+        assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
+        assert len(workers) >= 2
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) == 130
+        deadline = time.monotonic() + 15
+        while time.monotonic() < deadline and any(_alive(w) for w in workers):
+            time.sleep(0.2)
+        assert not any(_alive(w) for w in workers), "sweep workers outlived the sweep"
+        assert not list(cells.glob("*/train.json"))  # nothing half-done looks finished
+    finally:
+        for pid in [proc.pid, *workers]:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+        proc.wait()
