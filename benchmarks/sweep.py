@@ -265,15 +265,17 @@ def run_sweep(
                 finished.append(key)
                 if on_done:
                     on_done(key)
-    except BaseException as err:
-        # Ctrl-C, SIGTERM or a failed cell: finished cells are on disk; stop the running
-        # ones now (they restart afresh on resume) rather than wait for them
+    except (KeyboardInterrupt, _TerminatedError) as err:
+        # Ctrl-C or SIGTERM: finished cells are on disk; stop the running ones now (they
+        # restart afresh on resume) rather than wait for them
         processes = list((getattr(pool, "_processes", None) or {}).values())  # no API on 3.11
         for process in processes:
             process.terminate()
         pool.shutdown(wait=False, cancel_futures=True)
-        if isinstance(err, _TerminatedError):
-            raise KeyboardInterrupt(str(err)) from err
+        raise KeyboardInterrupt(str(err)) from err
+    except BaseException:
+        # a failed cell: start no new ones, but let the running ones finish and be kept
+        pool.shutdown(wait=True, cancel_futures=True)
         raise
     else:
         pool.shutdown()
