@@ -26,9 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from torch.utils.checkpoint import checkpoint as _checkpoint
 
-from pi_pilco.moment_matching import CostFn, MomentFn, sin_moment_match
+from pi_pilco.moment_matching import CostFn, MomentFn, _unroll, sin_moment_match
 
 __all__ = [
     "AngleLayout",
@@ -249,21 +248,7 @@ def angle_rollout(
         m_o, S_o, _ = observation_moments(m1, S1, layout)
         return m1, S1, cost(m_o, S_o)
 
-    use_ckpt = checkpoint and torch.is_grad_enabled()
-    means, covs, costs = [m0], [S0], []
-    m, S = m0, S0
-    for _ in range(horizon):
-        if use_ckpt:
-            out = _checkpoint(step, m, S, use_reentrant=False, preserve_rng_state=False)
-        else:
-            out = step(m, S)
-        m, S = out[0], out[1]
-        means.append(m)
-        covs.append(S)
-        if cost is not None:
-            costs.append(out[2])
-    c = torch.stack(costs) if cost is not None else None
-    return torch.stack(means), torch.stack(covs), c
+    return _unroll(step, m0, S0, horizon, cost is not None, checkpoint)
 
 
 def initial_state_distribution(

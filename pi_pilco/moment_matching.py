@@ -392,6 +392,19 @@ def rollout(
         m1, S1 = propagate_step(m, S, policy, dynamics)
         return (m1, S1) if cost is None else (m1, S1, cost(m1, S1))
 
+    return _unroll(step, m0, S0, horizon, cost is not None, checkpoint)
+
+
+def _unroll(
+    step: Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, ...]],
+    m0: torch.Tensor,
+    S0: torch.Tensor,
+    horizon: int,
+    with_cost: bool,
+    checkpoint: bool,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """Apply ``step: (m, S) -> (m', S'[, cost])`` ``horizon`` times and stack the results;
+    shared by :func:`rollout` and :func:`pi_pilco.angles.angle_rollout`."""
     use_ckpt = checkpoint and torch.is_grad_enabled()
     means, covs, costs = [m0], [S0], []
     m, S = m0, S0
@@ -403,7 +416,7 @@ def rollout(
         m, S = out[0], out[1]
         means.append(m)
         covs.append(S)
-        if cost is not None:
+        if with_cost:
             costs.append(out[2])
-    c = torch.stack(costs) if cost is not None else None
+    c = torch.stack(costs) if with_cost else None
     return torch.stack(means), torch.stack(covs), c

@@ -369,28 +369,19 @@ class PiPILCO(BaseAlgorithm):
         if self.init_mean is None or self.init_cov is None or self.cost is None:
             raise RuntimeError("call learn() first: the model has no data or no env")
         dynamics = self._dynamics_moments(self.dynamics.moment_params())
-        if self.angle_layout is not None:
-            means, covs, costs = angle_rollout(
-                self.init_mean,
-                self.init_cov,
-                self.angle_layout,
-                self.policy.moment_match,
-                dynamics,
-                horizon or self.horizon,
-                cost=self.cost.expected_cost,
-                checkpoint=self.checkpoint and torch.is_grad_enabled(),
-            )
-            assert costs is not None
-            return means, covs, costs
-        means, covs, costs = rollout(
-            self.init_mean,
-            self.init_cov,
+        # policy, dynamics, horizon, cost, checkpoint: the same for both state layouts
+        args = (
             self.policy.moment_match,
             dynamics,
             horizon or self.horizon,
-            cost=self.cost.expected_cost,
-            checkpoint=self.checkpoint and torch.is_grad_enabled(),
+            self.cost.expected_cost,
+            self.checkpoint,
         )
+        if self.angle_layout is not None:
+            out = angle_rollout(self.init_mean, self.init_cov, self.angle_layout, *args)
+        else:
+            out = rollout(self.init_mean, self.init_cov, *args)
+        means, covs, costs = out
         assert costs is not None
         return means, covs, costs
 
