@@ -43,6 +43,7 @@ _HYPERPARAMETERS = (
     "initial_state_samples",
     "checkpoint",
     "angle_observations",
+    "policy_restarts",
     "seed",
 )
 

@@ -365,3 +365,12 @@ def test_policy_restarts_keep_the_best_policy():
     assert loss == pytest.approx(result["best_loss"], rel=1e-9, abs=1e-12)
     with pytest.raises(ValueError, match="policy_restarts"):
         PiPILCO("RBFPolicy", pendulum(), policy_restarts=-1)
+
+
+def test_save_load_keeps_angles_and_restarts(tmp_path):
+    # training after a load must go on with the same settings
+    model = small_model(cartpole(), angle_observations=[(1, 2)], policy_restarts=2).learn(STEPS)
+    model.save(tmp_path / "m.zip")
+    loaded = PiPILCO.load(tmp_path / "m.zip")
+    assert loaded.policy_restarts == 2
+    assert loaded.angle_observations == [(1, 2)]
