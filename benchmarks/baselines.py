@@ -21,6 +21,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import torch
 import yaml
 from stable_baselines3 import PPO, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
@@ -30,7 +31,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from torch import nn
 
 import pi_mdp  # noqa: F401  (registers the envs)
-from benchmarks._io import write_json_atomic
+from benchmarks._io import command_line, machine, write_json_atomic
 from pi_mdp import PiMDPWrapper
 
 __all__ = [
@@ -278,6 +279,9 @@ def train_sb3(
         raise ValueError(f"unknown variant {variant!r}; choose from {VARIANTS}")
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
+    # One thread: with torch's default (one per core) a run beside another busy process
+    # oversubscribes the cores and its small matrix products slow down ~40x.
+    torch.set_num_threads(1)
     make = partial(make_env, env_id, variant)
     venv = DummyVecEnv(
         [partial(make, seed + i, dr_box, folder / f"monitor_{i}") for i in range(n_envs)]
@@ -298,6 +302,8 @@ def train_sb3(
     write_json_atomic(
         folder / "train.json",
         {
+            "command": command_line(),
+            "machine": machine(),
             "algo": algo,
             "env_id": env_id,
             "variant": variant,

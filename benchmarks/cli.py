@@ -118,6 +118,7 @@ def cmd_reproduce(args: argparse.Namespace) -> None:
 
     name = "quick" if args.quick else "paper"
     study = study_config(args.config or name)
+    label = Path(args.config).stem if args.config else name
     bad = [pair for pair in args.only if "=" not in pair]
     if bad:
         raise ConfigError(f"--only expects FIELD=VALUE pairs, got {bad}")
@@ -127,7 +128,7 @@ def cmd_reproduce(args: argparse.Namespace) -> None:
         cell_config(cell, study)  # every config resolves before any work starts
     root = Path(args.out or Path("runs") / name)
     prepare_root(root, study)
-    print(f"study {name}: {len(cells)} cells -> {root}", flush=True)
+    print(f"study {label}: {len(cells)} cells -> {root}", flush=True)
     bar = _progress(len(cells), "cells")
     bar.update(
         len(cells) - len([c for c in cells if not (root / "cells" / c.key / "train.json").exists()])
