@@ -5,6 +5,7 @@ import warnings
 
 import numpy as np
 import pytest
+import torch
 from stable_baselines3.common.env_checker import check_env
 from stable_baselines3.common.monitor import Monitor
 
@@ -151,7 +152,13 @@ TINY = {
 )
 def test_train_and_load(tmp_path, algo, env_id, variant):
     folder = tmp_path / "run"
-    model = train_sb3(algo, env_id, variant, 0, TINY[algo], folder)
+    torch.set_num_threads(2)  # the run must go to one thread whatever the caller set
+    try:
+        model = train_sb3(algo, env_id, variant, 0, TINY[algo], folder)
+    finally:
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+    assert threads == 1
     assert (folder / "model.zip").is_file()
     assert any((folder / "tb").rglob("events.out.tfevents.*"))
     n_envs = TINY[algo].get("n_envs", 1)
@@ -165,6 +172,7 @@ def test_train_and_load(tmp_path, algo, env_id, variant):
     n = TINY[algo]["n_timesteps"]
     assert record["n_timesteps"] == n and record["timesteps_done"] >= n
     assert record["wall_seconds"] > 0 and 0 <= record["final_mean_return"] <= 200
+    assert record["machine"]["torch_threads"] == 1 and record["command"]
     assert not list(folder.glob(".*"))  # no temporary files left behind
     loaded = load_sb3(algo, folder)
     env = make_env(env_id, variant, seed=5)
