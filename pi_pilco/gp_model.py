@@ -205,6 +205,9 @@ class GPDynamicsModel:
     :param seed: seed for the inducing-point subset.
     """
 
+    #: restarts of a fit from its best iterate after a failed loss evaluation
+    _FIT_RESTARTS = 2
+
     def __init__(
         self,
         input_dim: int,
@@ -314,6 +317,11 @@ class GPDynamicsModel:
     ) -> FitReport:
         """Train the hyperparameters on inputs ``X (n, D)`` and targets ``Y (n, E)``.
 
+        A loss evaluation that fails (a line search overshooting to hyperparameters whose
+        kernel matrix has NaN entries, or a Cholesky failure) restarts the optimiser from the
+        best iterate with a quarter of the step and half the iterations, at most twice; the
+        best iterate seen is the result in any case.
+
         :param X: GP inputs.
         :param Y: targets (state increments); not shifted, the GP is zero-mean on them.
         :param iterations: maximum L-BFGS iterations (each may take several loss evaluations,
@@ -370,21 +378,31 @@ class GPDynamicsModel:
         # Jitter only on failure, 1e-9 .. 1e-4 of the (unit) standardised target scale.
         jitter = gpytorch.settings.cholesky_jitter(double_value=1e-9)
         with _linalg_settings(), jitter, gpytorch.settings.cholesky_max_tries(6):
-            try:
-                if optimizer == "adam":
-                    opt = torch.optim.Adam(params, lr=step)
-                    for _ in range(iterations):
+            budget = iterations
+            for attempt in range(self._FIT_RESTARTS + 1):
+                try:
+                    if optimizer == "adam":
+                        opt = torch.optim.Adam(params, lr=step)
+                        for _ in range(budget):
+                            opt.step(closure)
+                    elif budget > 0:
+                        opt = torch.optim.LBFGS(
+                            params, lr=step, max_iter=budget, line_search_fn="strong_wolfe"
+                        )
                         opt.step(closure)
-                elif iterations > 0:
-                    opt = torch.optim.LBFGS(
-                        params, lr=step, max_iter=iterations, line_search_fn="strong_wolfe"
-                    )
-                    opt.step(closure)
-            except RuntimeError as err:
-                # GPyTorch raises NotPSDError (a RuntimeError) when its own jitter is not enough.
-                if not best[1]:
-                    raise GPFitError(f"GP training failed (n={n}): {err}") from err
-                logger.warning("GP training stopped early (n=%d): %s", n, err)
+                    break
+                except RuntimeError as err:
+                    # GPyTorch raises NotPSDError (a RuntimeError) when its own jitter is not
+                    # enough; a line search that overshoots to huge hyperparameters gives NaN
+                    # kernel entries. Go on from the best iterate with a shorter step.
+                    if not best[1]:
+                        raise GPFitError(f"GP training failed (n={n}): {err}") from err
+                    model.load_state_dict(best[1])
+                    step, budget = step / 4, budget // 2
+                    if attempt == self._FIT_RESTARTS or budget == 0:
+                        logger.warning("GP training stopped early (n=%d): %s", n, err)
+                        break
+                    logger.info("GP training restarted from its best iterate (n=%d): %s", n, err)
             if best[1]:
                 model.load_state_dict(best[1])
         self._hyp.update(self._extract(model))

@@ -131,6 +131,26 @@ def test_jitter_escalation_and_failure() -> None:
     assert issubclass(GPFitError, RuntimeError)
 
 
+def test_fit_restarts_from_its_best_iterate_after_a_failed_evaluation(monkeypatch, caplog):
+    x, y, _ = _data(60, d=2, e=2, seed=3)
+    clean = GPDynamicsModel(2, 2).fit(x, y, iterations=50)
+    calls = {"n": 0}
+    loss = GPDynamicsModel._loss
+
+    def overshooting_loss(self, model, mll):  # the 3rd evaluation: a line search into NaNs
+        calls["n"] += 1
+        return loss(self, model, mll) * (math.nan if calls["n"] == 3 else 1.0)
+
+    monkeypatch.setattr(GPDynamicsModel, "_loss", overshooting_loss)
+    faulty = GPDynamicsModel(2, 2)
+    with caplog.at_level("INFO", logger="pi_pilco.gp_model"):
+        report = faulty.fit(x, y, iterations=50)
+    assert "restarted from its best iterate" in caplog.text
+    assert len(faulty.training_losses) > 10  # it went on after the failure
+    # and reached the optimum of the fit that never failed
+    assert torch.allclose(report.mll_per_point, clean.mll_per_point, atol=1e-3)
+
+
 def test_sparse_model() -> None:
     x, y, _ = _data(1500, d=2, e=2, seed=6, noise=0.1)
     xs, _, fs = _data(200, d=2, e=2, seed=7)
