@@ -40,10 +40,10 @@ def _set_pairs(pairs: list[str]) -> dict[str, Any]:
     return out
 
 
-def _progress(total: int, desc: str) -> Any:
+def _progress(total: int, desc: str, initial: int = 0) -> Any:
     from tqdm.auto import tqdm
 
-    return tqdm(total=total, desc=desc, unit="cell")
+    return tqdm(total=total, desc=desc, unit="cell", initial=initial)
 
 
 def _single_cell_study(args: argparse.Namespace) -> tuple[dict[str, Any], Any]:
@@ -114,7 +114,7 @@ def cmd_report(args: argparse.Namespace) -> None:
 
 def cmd_reproduce(args: argparse.Namespace) -> None:
     from benchmarks.report import write_report
-    from benchmarks.sweep import cell_config, cells_of, prepare_root, run_sweep
+    from benchmarks.sweep import cell_config, cell_done, cells_of, prepare_root, run_sweep
 
     name = "quick" if args.quick else "paper"
     study = study_config(args.config or name)
@@ -129,10 +129,7 @@ def cmd_reproduce(args: argparse.Namespace) -> None:
     root = Path(args.out or Path("runs") / name)
     prepare_root(root, study)
     print(f"study {label}: {len(cells)} cells -> {root}", flush=True)
-    bar = _progress(len(cells), "cells")
-    bar.update(
-        len(cells) - len([c for c in cells if not (root / "cells" / c.key / "train.json").exists()])
-    )
+    bar = _progress(len(cells), "cells", initial=sum(cell_done(c, study, root) for c in cells))
     try:
         run_sweep(
             cells,

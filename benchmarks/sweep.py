@@ -185,7 +185,8 @@ def run_cell(cell: Cell, study: dict[str, Any], root: str) -> str:
     return cell.key
 
 
-def _cell_done(cell: Cell, study: dict[str, Any], root: Path) -> bool:
+def cell_done(cell: Cell, study: dict[str, Any], root: Path) -> bool:
+    """Whether a cell is trained and evaluated on every grid of the study."""
     folder = root / "cells" / cell.key
     names = ["train.json"] + [f"eval_{g}.json" for g in study["eval"]["grids"]]
     return all((folder / n).exists() for n in names)
@@ -235,7 +236,7 @@ def run_sweep(
         local Ray instance.
     :param on_done: called with each finished cell's key (progress bars).
     """
-    todo = [c for c in cells if not _cell_done(c, study, root)]
+    todo = [c for c in cells if not cell_done(c, study, root)]
     if not todo:
         return []
     if executor == "ray":
