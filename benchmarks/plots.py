@@ -244,6 +244,9 @@ def all_figures(
     from torch.utils.tensorboard import SummaryWriter
 
     paths = []
+    # the images replace the last report's: event files would pile up, one per report run
+    for old in (folder / "tb").glob("events.out.tfevents.*"):
+        old.unlink()
     writer = SummaryWriter(str(folder / "tb"))
     systems = sorted({g[0] for g in agg})
     for system in systems:

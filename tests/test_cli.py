@@ -78,6 +78,8 @@ def test_reproduce_end_to_end(tmp_path, capsys):
     main(["report", str(out)])
     assert not (report / "heatmaps_cartpole.png").exists()
     assert (report / "heatmaps_pendulum.png").exists()
+    # a new report replaces the TensorBoard images of the last one (two runs, one event file)
+    assert len(list((report / "tb").glob("events.out.tfevents.*"))) == 1
 
 
 def test_resume_does_no_finished_cell_twice(tmp_path, monkeypatch):
