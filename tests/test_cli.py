@@ -239,7 +239,6 @@ def test_sigterm_stops_the_workers_and_keeps_no_half_cell(tmp_path):
         assert not any(_alive(w) for w in workers), "sweep workers outlived the sweep"
         assert not list(cells.glob("*/train.json"))  # nothing half-done looks finished
     finally:
-        for pid in [proc.pid, *workers]:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(pid, signal.SIGKILL)
+        with contextlib.suppress(ProcessLookupError):  # the sweep and all its workers
+            os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
