@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks._io import write_json_atomic
+from benchmarks._io import exclusive_lock, write_json_atomic
 from benchmarks.metrics import bootstrap_ci, controllable_area, controllable_area_curve
 
 __all__ = ["TAUS", "aggregate", "load_cells", "write_report"]
@@ -140,9 +140,22 @@ def _markdown_table(rows: list[dict[str, Any]]) -> str:
 
 
 def write_report(root: Path, command: str, figures: bool = True) -> Path:
-    """Write ``report/summary.md``, ``headline.csv``, ``metrics.json`` and the figures."""
+    """Write ``report/summary.md``, ``headline.csv``, ``metrics.json`` and the figures.
+
+    One report at a time per study folder: a second writer waits for the first.
+
+    :param root: the study folder (its ``cells/`` are read).
+    :param command: the command line recorded in the summary.
+    :param figures: also draw the PNG figures and TensorBoard images.
+    :return: the path of ``summary.md``.
+    """
     report = root / "report"
     report.mkdir(parents=True, exist_ok=True)
+    with exclusive_lock(report / ".lock", "this report"):
+        return _write_report(root, report, command, figures)
+
+
+def _write_report(root: Path, report: Path, command: str, figures: bool) -> Path:
     groups = load_cells(root)
     agg = aggregate(groups)
     rows = headline_rows(agg)

@@ -242,3 +242,33 @@ def test_sigterm_stops_the_workers_and_keeps_no_half_cell(tmp_path):
         with contextlib.suppress(ProcessLookupError):  # the sweep and all its workers
             os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
+
+
+def test_a_second_report_waits_for_the_first(tmp_path, capsys):
+    from benchmarks.report import write_report
+
+    (tmp_path / "report").mkdir()
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import fcntl, sys, time\n"
+            "fh = open(sys.argv[1], 'a')\n"
+            "fcntl.flock(fh, fcntl.LOCK_EX)\n"
+            "print('held', flush=True)\n"
+            "time.sleep(1.5)\n",
+            str(tmp_path / "report" / ".lock"),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+        start = time.perf_counter()
+        write_report(tmp_path, "test", figures=False)
+        waited = time.perf_counter() - start
+    finally:
+        holder.wait(timeout=10)
+    assert waited >= 1.0  # it waited for the holder instead of writing alongside it
+    assert "waiting for another process writing this report" in capsys.readouterr().err
+    assert (tmp_path / "report" / "summary.md").exists()
