@@ -35,6 +35,10 @@ __all__ = ["PiPILCO"]
 DTYPE = torch.float64
 SelfPiPILCO = TypeVar("SelfPiPILCO", bound="PiPILCO")
 
+#: non-finite policy objectives tolerated in one optimisation before it stops (each one
+#: restarts L-BFGS from the best parameters with the evaluations left)
+_MAX_NONFINITE_RESTARTS = 10
+
 
 def _first_obs(obs: Any) -> np.ndarray:
     """The observation of the single env of a VecEnv (Box observations: an array)."""
@@ -440,19 +444,31 @@ class PiPILCO(BaseAlgorithm):
                 best = (value, [p.detach().clone() for p in params])
             return loss
 
-        remaining = self.policy_iterations
-        while remaining > 0:
+        # torch's L-BFGS budget: policy_iterations iterations, 5/4 as many evaluations
+        iterations, evaluations = self.policy_iterations, self.policy_iterations * 5 // 4
+        while iterations > 0 and evaluations > 0:
             optimizer = torch.optim.LBFGS(
-                params, lr=1.0, max_iter=remaining, line_search_fn="strong_wolfe"
+                params,
+                lr=1.0,
+                max_iter=iterations,
+                max_eval=evaluations,
+                line_search_fn="strong_wolfe",
             )
+            done_before = len(losses) + nonfinite
             try:
                 optimizer.step(closure)
-                remaining = 0
+                iterations = 0
             except _NonFiniteObjectiveError as why:
                 nonfinite += 1
                 self.logger.log(f"PiPILCO: non-finite policy objective ({why}); kept the best")
-                # restart from the best point with a fresh curvature estimate, a few times
-                remaining = 0 if nonfinite >= 3 else remaining // 2
+                # A line search overshot to parameters where the moments overflow (e.g. a
+                # lengthscale of e^-100). Restart from the best point with a fresh curvature
+                # estimate (its first step is a short gradient step) and the budget left.
+                state = optimizer.state[params[0]]
+                iterations -= max(1, int(state.get("n_iter", 0)))
+                evaluations -= len(losses) + nonfinite - done_before
+                if nonfinite >= _MAX_NONFINITE_RESTARTS:
+                    iterations = 0
             with torch.no_grad():
                 for p, b in zip(params, best[1], strict=True):
                     p.copy_(b)

@@ -238,6 +238,35 @@ def test_nan_objective_keeps_best_parameters(monkeypatch):
     assert all(torch.isfinite(p).all() for p in model.policy.parameters())
 
 
+def test_nan_objective_leaves_the_optimiser_its_budget(monkeypatch):
+    """A NaN at a line-search trial point restarts L-BFGS from the best parameters with the
+    evaluations left, so the optimisation gets the budget of one that met no NaN."""
+    model = small_model(pendulum(), policy_iterations=40).learn(20)  # fitted once
+    model._initialise_policy()
+    start = [p.detach().clone() for p in model.policy.parameters()]
+    clean = model._lbfgs_policy()
+    calls = {"n": 0}
+    original = PiPILCO.predict_trajectory
+
+    def flaky(self, horizon=None):
+        calls["n"] += 1
+        means, covs, costs = original(self, horizon)
+        if calls["n"] in (3, 9):
+            costs = costs * float("nan")
+        return means, covs, costs
+
+    monkeypatch.setattr(PiPILCO, "predict_trajectory", flaky)
+    with torch.no_grad():
+        for p, s in zip(model.policy.parameters(), start, strict=True):
+            p.copy_(s)
+    result = model._lbfgs_policy()
+    assert result["nonfinite"] == 2
+    # torch's L-BFGS checks its evaluation budget between iterations, so the two runs may end
+    # a few evaluations apart; before, each NaN halved what was left (22 evaluations in all)
+    evaluations = len(result["losses"]) + result["nonfinite"]
+    assert evaluations >= 0.9 * len(clean["losses"]) >= 0.9 * 40
+
+
 class UnboundedActions(gym.Env):
     observation_space = spaces.Box(-1, 1, (2,), np.float32)
     action_space = spaces.Box(-np.inf, np.inf, (1,), np.float32)
