@@ -1,0 +1,69 @@
+"""Is a slow cart-pole PILCO seed an optimiser failure? Optimise fresh policies at fixed data.
+
+With the first ``n`` transitions of a finished study cell, fit the GP and run the policy
+optimisation from ``starts`` fresh random policies; print each one's predicted return (over
+the model horizon) and its strict success and mean return on 20 real 10 s episodes at the
+nominal context. Run from the repository root::
+
+    python benchmarks/results/tuning/restarts_at_fixed_data.py cartpole-pilco-natural-seed3 200 4
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any, cast
+
+import gymnasium as gym
+import torch
+from stable_baselines3.common.logger import configure
+
+import pi_mdp
+from benchmarks.evaluation import evaluate, policy_fn_of
+from pi_pilco import PiPILCO
+
+ENV_ID = "pi_mdp/CartpoleSwingup-v0"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("cell", help="a cart-pole PILCO cell of benchmarks/results/paper")
+    parser.add_argument("n", type=int, help="transitions to keep (40 per 4 s episode)")
+    parser.add_argument("starts", type=int, help="fresh random policies to optimise")
+    parser.add_argument("--iterations", type=int, default=150, help="L-BFGS iterations")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    env: gym.Env[Any, Any] = gym.make(ENV_ID)
+    transform = None
+    if "-pi-" in args.cell:
+        wrapped = pi_mdp.PiMDPWrapper(env)
+        env, transform = wrapped, wrapped.transform
+    path = f"benchmarks/results/paper/cells/{args.cell}/model.zip"
+    model = PiPILCO.load(path, env=env, policy_iterations=args.iterations)
+    model.set_logger(configure(None, ["stdout"]))
+    model.inputs, model.targets = model.inputs[: args.n], model.targets[: args.n]
+    model.dynamics.fit(model.inputs, model.targets, iterations=model.gp_iterations)
+    nominal = [cast(Any, env.unwrapped).get_context()]
+    for start in range(args.starts):
+        model._initialise_policy()
+        result = model._lbfgs_policy()
+        res = evaluate(
+            policy_fn_of(model),
+            ENV_ID,
+            nominal,
+            n_episodes=20,
+            seed=12345,
+            steps=200,
+            control_interval=model.action_repeat,
+            transform=transform,
+        )
+        row = res.summary()[0]
+        print(
+            f"start {start}: predicted return {model.horizon - result['best_loss']:.1f} "
+            f"strict {row['success_strict']:.2f} return {row['mean_return']:.1f} "
+            f"({result['seconds']:.0f} s)",
+            flush=True,
+        )
+
+
+if __name__ == "__main__":
+    main()
