@@ -150,8 +150,7 @@ def write_report(root: Path, command: str, figures: bool = True) -> Path:
     :return: the path of ``summary.md``.
     """
     report = root / "report"
-    report.mkdir(parents=True, exist_ok=True)
-    with exclusive_lock(report / ".lock", "this report"):
+    with exclusive_lock(report / ".lock", "this report"):  # creates the folder
         return _write_report(root, report, command, figures)
 
 
