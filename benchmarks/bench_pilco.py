@@ -75,7 +75,7 @@ def run_case(name: str, repeats: int) -> dict[str, Any]:
     assert model.env is not None
     model._estimate_initial_state(model.env)
     while len(model.inputs) < case["n"]:
-        model._run_episode(callback, model._random_action)
+        model._run_episode(callback, model._random_actor())
     model.inputs, model.targets = model.inputs[: case["n"]], model.targets[: case["n"]]
     model.dynamics.fit(model.inputs, model.targets, iterations=20)
     model._initialise_policy()

@@ -58,6 +58,10 @@ class PiPILCO(BaseAlgorithm):
     :param episode_steps: env steps per real training episode (default ``horizon *
         action_repeat``).
     :param n_random_episodes: episodes with uniformly random actions before the first fit.
+    :param random_action_hold: model steps each random action is held (1: a new uniform draw
+        every model step). Held actions excite slow modes that i.i.d. draws average out: on
+        the cart-pole, i.i.d. forces every 0.1 s barely swing a light pole, held ones make it
+        swing over the top, so the first GP sees more of the state space.
     :param policy_iterations: L-BFGS iterations of each policy optimisation.
     :param gp_iterations: L-BFGS iterations of each GP hyperparameter fit.
     :param sparse_threshold: above this many data points the GP uses inducing points.
@@ -99,6 +103,7 @@ class PiPILCO(BaseAlgorithm):
         action_repeat: int = 1,
         episode_steps: int | None = None,
         n_random_episodes: int = 1,
+        random_action_hold: int = 1,
         policy_iterations: int = 100,
         gp_iterations: int = 100,
         sparse_threshold: int = 1000,
@@ -119,6 +124,7 @@ class PiPILCO(BaseAlgorithm):
         for name, value in (
             ("horizon", horizon),
             ("action_repeat", action_repeat),
+            ("random_action_hold", random_action_hold),
             ("policy_iterations", policy_iterations),
             ("gp_iterations", gp_iterations),
             ("initial_state_samples", initial_state_samples),
@@ -164,6 +170,7 @@ class PiPILCO(BaseAlgorithm):
         self.action_repeat = action_repeat
         self.episode_steps = episode_steps
         self.n_random_episodes = n_random_episodes
+        self.random_action_hold = random_action_hold
         self.policy_iterations = policy_iterations
         self.gp_iterations = gp_iterations
         self.sparse_threshold = sparse_threshold
@@ -381,10 +388,21 @@ class PiPILCO(BaseAlgorithm):
         }
         return stats, keep_going
 
-    def _random_action(self, _obs: np.ndarray) -> np.ndarray:
+    def _random_actor(self) -> Callable[[np.ndarray], np.ndarray]:
+        """Uniformly random actions for one episode, each held ``random_action_hold`` steps."""
         space = cast(gym.spaces.Box, self.action_space)
         low, high = space.low, space.high
-        return self._np_rng.uniform(low, high)
+        held: list[np.ndarray] = []
+        step = 0
+
+        def act(_obs: np.ndarray) -> np.ndarray:
+            nonlocal step
+            if step % self.random_action_hold == 0:
+                held[:] = [self._np_rng.uniform(low, high)]
+            step += 1
+            return held[0]
+
+        return act
 
     def _policy_action(self, obs: np.ndarray) -> np.ndarray:
         with torch.no_grad():
@@ -508,7 +526,7 @@ class PiPILCO(BaseAlgorithm):
             callback.on_rollout_start()
             info: dict[str, Any] = {}
             if self.n_episodes < self.n_random_episodes:
-                stats, keep_going = self._run_episode(callback, self._random_action)
+                stats, keep_going = self._run_episode(callback, self._random_actor())
             else:
                 info["gp"] = self.dynamics.fit(
                     self.inputs, self.targets, iterations=self.gp_iterations

@@ -37,6 +37,7 @@ _HYPERPARAMETERS = (
     "action_repeat",
     "episode_steps",
     "n_random_episodes",
+    "random_action_hold",
     "policy_iterations",
     "gp_iterations",
     "sparse_threshold",

@@ -50,6 +50,18 @@ def test_run(pi, policy):
     assert model.action_space.contains(action.astype(np.float32))
 
 
+@pytest.mark.parametrize("hold", [1, 3])
+def test_random_actions_are_held_for_random_action_hold_steps(hold):
+    model = small_model(pendulum(False), random_action_hold=hold)
+    model.learn(10)  # the random episode only: 5 model steps of 2 env steps
+    actions = model.inputs[:, -1]
+    assert len(actions) == 5
+    # a new uniform draw starts every `hold` model steps, none in between
+    changes = np.flatnonzero(np.diff(actions)) + 1
+    assert changes.tolist() == list(range(hold, 5, hold))
+    assert np.all(np.abs(actions) <= model.action_space.high)
+
+
 def test_cost_is_taken_in_natural_units_on_a_pi_env():
     env = pi_mdp.PiMDPWrapper(gym.make("pi_mdp/Pendulum-v0", context={"m": 2.0, "l": 0.5}))
     model = small_model(env)
@@ -427,7 +439,12 @@ def test_bad_settings_and_env_without_cost():
         PiPILCO("RBFPolicy", pendulum(), horizon=0)
     with pytest.raises(ValueError, match="multiple of action_repeat"):
         PiPILCO("RBFPolicy", pendulum(), action_repeat=2, episode_steps=5)
-    for name, value in [("n_random_episodes", 1.5), ("num_inducing", 0), ("sparse_threshold", -1)]:
+    for name, value in [
+        ("n_random_episodes", 1.5),
+        ("random_action_hold", 0),
+        ("num_inducing", 0),
+        ("sparse_threshold", -1),
+    ]:
         with pytest.raises(ValueError, match=name):
             PiPILCO("RBFPolicy", pendulum(), **{name: value})
     with pytest.raises(ValueError, match="needs an env"):
