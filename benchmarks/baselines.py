@@ -14,6 +14,7 @@ import math
 import os
 import re
 import time
+import warnings
 from collections.abc import Mapping
 from functools import partial
 from pathlib import Path
@@ -288,6 +289,17 @@ def train_sb3(
     )
     _, _, _, kwargs = parse_config(algo, config, n_actions=gym.spaces.flatdim(venv.action_space))
     kwargs = {"verbose": 0, "device": "cpu", **kwargs}
+    if algo == "ppo":
+        rollout = int(kwargs.get("n_steps", inspect.signature(PPO).parameters["n_steps"].default))
+        rollout *= n_envs
+        if n_timesteps % rollout:
+            done = math.ceil(n_timesteps / rollout) * rollout
+            warnings.warn(
+                f"PPO collects whole rollouts of n_steps x n_envs = {rollout} steps: "
+                f"n_timesteps={n_timesteps} trains {done} steps (train.json records "
+                "timesteps_done)",
+                stacklevel=2,
+            )
     model = ALGOS[algo](policy, venv, seed=seed, tensorboard_log=str(folder / "tb"), **kwargs)
     start = time.perf_counter()
     model.learn(n_timesteps, tb_log_name=algo, progress_bar=progress_bar)

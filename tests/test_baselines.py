@@ -129,7 +129,7 @@ TINY = {
         "policy_kwargs": {"net_arch": [16, 16], "activation_fn": "tanh"},
     },
     "ppo": {
-        "n_timesteps": 400,  # 2 x 224 steps: one 200-step episode per env
+        "n_timesteps": 400,  # 4 rollouts of 2 x 64 steps = 512: one 200-step episode per env
         "policy": "MlpPolicy",
         "n_envs": 2,
         "n_steps": 64,
@@ -154,7 +154,11 @@ def test_train_and_load(tmp_path, algo, env_id, variant):
     folder = tmp_path / "run"
     torch.set_num_threads(2)  # the run must go to one thread whatever the caller set
     try:
-        model = train_sb3(algo, env_id, variant, 0, TINY[algo], folder)
+        if algo == "ppo":  # 400 steps are not whole rollouts of 2 x 64
+            with pytest.warns(UserWarning, match="n_timesteps=400 trains 512 steps"):
+                model = train_sb3(algo, env_id, variant, 0, TINY[algo], folder)
+        else:
+            model = train_sb3(algo, env_id, variant, 0, TINY[algo], folder)
     finally:
         threads = torch.get_num_threads()
         torch.set_num_threads(1)
@@ -171,6 +175,8 @@ def test_train_and_load(tmp_path, algo, env_id, variant):
     assert (record["dr_box"] is None) == (variant != "dr")
     n = TINY[algo]["n_timesteps"]
     assert record["n_timesteps"] == n and record["timesteps_done"] >= n
+    if algo == "ppo":
+        assert record["timesteps_done"] == 512
     assert record["wall_seconds"] > 0 and 0 <= record["final_mean_return"] <= 200
     assert record["machine"]["torch_threads"] == 1 and record["command"]
     assert not list(folder.glob(".*"))  # no temporary files left behind
