@@ -32,6 +32,7 @@ __all__ = [
     "cells_of",
     "check_finished_cells",
     "evaluate_cell",
+    "load_cell_policy",
     "merge_studies",
     "prepare_root",
     "run_cell",
@@ -244,8 +245,13 @@ def _pairs(study: dict[str, Any]) -> set[tuple[str, str]]:
     return {(a, s) for a in study["algos"] for s in study["systems"]}
 
 
-def _load_policy(cell: Cell, folder: Path) -> tuple[Callable[..., Any], Any, int]:
-    """Batched policy, its Π transform (or None) and control interval, from a trained cell."""
+def load_cell_policy(cell: Cell, folder: Path) -> tuple[Callable[..., Any], Any, int]:
+    """Batched policy, its Π transform (or None) and control interval, from a trained cell.
+
+    :param cell: the cell (its algorithm, env and variant).
+    :param folder: the cell folder holding ``model.zip``.
+    :raises ConfigError: if there is no model or it is not the cell's.
+    """
     import gymnasium as gym
 
     import pi_mdp
@@ -310,7 +316,7 @@ def evaluate_cell(cell: Cell, folder: Path, study: dict[str, Any]) -> dict[str, 
             done[grid_name] = record
             continue
         if policy is None:
-            policy, transform, interval = _load_policy(cell, folder)
+            policy, transform, interval = load_cell_policy(cell, folder)
         grid = make_grid(cell.env_id, grid_name)
         res = evaluate(
             policy,
