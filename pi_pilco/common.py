@@ -104,6 +104,21 @@ class EnvCost:
         k_inv = self.to_natural
         return saturating_cost(m * k_inv, S * torch.outer(k_inv, k_inv), self.target, self.weight)
 
+    def exploring_cost(self, m: torch.Tensor, S: torch.Tensor, b: float) -> torch.Tensor:
+        """``E[c] + b·std[c]`` (PILCO's exploration term, MATLAB PILCO's ``cost.expl``):
+        ``b < 0`` rewards uncertainty about the cost, which is high where the model has
+        not seen the state near the target, ``b > 0`` penalises it.
+
+        :param m: state mean in model units. :param S: its covariance.
+        :param b: weight of the cost's standard deviation.
+        """
+        k_inv = self.to_natural
+        mean, var = saturating_cost(
+            m * k_inv, S * torch.outer(k_inv, k_inv), self.target, self.weight, True
+        )
+        # sqrt has an infinite slope at 0: a floor keeps the gradient finite
+        return mean + b * var.clamp_min(1e-12).sqrt()
+
 
 def env_cost(
     env: VecEnv, obs_dim: int, target: Any | None = None, weight: Any | None = None

@@ -8,7 +8,9 @@ cost is evaluated in natural units through Φ_Π⁻¹ (Π-PILCO); on a natural e
 from __future__ import annotations
 
 import inspect
+import math
 from collections.abc import Callable, Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any, ClassVar, TypeVar, cast
 
@@ -69,6 +71,10 @@ class PiPILCO(BaseAlgorithm):
     :param cost_target: target natural observation of the saturating cost (default: the env's
         ``reward_target``).
     :param cost_weight: its weight matrix W (default: the env's ``reward_weight``).
+    :param cost_exploration: weight ``b`` of the cost's predicted standard deviation in the
+        policy objective, ``E[c] + b·std[c]`` per step (MATLAB PILCO's ``cost.expl``; Deisenroth
+        suggests ``b = -0.2``). Negative values seek states whose cost the model is unsure of;
+        0 (default) is the plain expected cost. Predicted returns are logged without it.
     :param initial_state_samples: resets sampled to estimate the initial state distribution.
     :param checkpoint: recompute rollout steps in the backward pass (memory O(one step)).
     :param angle_observations: ``(cos index, sin index)`` of each angle held in the observation
@@ -110,6 +116,7 @@ class PiPILCO(BaseAlgorithm):
         num_inducing: int = 300,
         cost_target: Any | None = None,
         cost_weight: Any | None = None,
+        cost_exploration: float = 0.0,
         initial_state_samples: int = 200,
         checkpoint: bool = False,
         angle_observations: Sequence[Sequence[int]] | None = None,
@@ -146,6 +153,12 @@ class PiPILCO(BaseAlgorithm):
                 f"episode_steps must be a positive multiple of action_repeat={action_repeat}, "
                 f"got {episode_steps}"
             )
+        if (
+            isinstance(cost_exploration, bool)
+            or not isinstance(cost_exploration, int | float)
+            or not math.isfinite(cost_exploration)
+        ):
+            raise ValueError(f"cost_exploration must be a finite number, got {cost_exploration!r}")
         if str(device) != "cpu":
             raise ValueError(f"PiPILCO runs on the CPU in float64, got device={device!r}")
         if isinstance(env, str):
@@ -177,6 +190,7 @@ class PiPILCO(BaseAlgorithm):
         self.num_inducing = num_inducing
         self.cost_target = None if cost_target is None else np.asarray(cost_target, dtype=float)
         self.cost_weight = None if cost_weight is None else np.asarray(cost_weight, dtype=float)
+        self.cost_exploration = float(cost_exploration)
         self.initial_state_samples = initial_state_samples
         self.checkpoint = checkpoint
         self.angle_observations: list[tuple[int, int]] | None = (
@@ -417,7 +431,7 @@ class PiPILCO(BaseAlgorithm):
         return lambda m, S: gp_moment_match(gp, m, S)
 
     def predict_trajectory(
-        self, horizon: int | None = None
+        self, horizon: int | None = None, exploration: bool = False
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Moment-matched prediction from the initial state distribution (model units).
 
@@ -425,17 +439,22 @@ class PiPILCO(BaseAlgorithm):
         place of each cosine-sine pair), see :mod:`pi_pilco.angles`.
 
         :param horizon: model steps (default: the training horizon).
+        :param exploration: costs of the policy objective, ``E[c] + b·std[c]`` with ``b =
+            cost_exploration``, instead of the expected costs.
         :return: means ``(H+1, D)``, covariances ``(H+1, D, D)``, expected costs ``(H,)``.
         """
         if self.init_mean is None or self.init_cov is None or self.cost is None:
             raise RuntimeError("call learn() first: the model has no data or no env")
         dynamics = self._dynamics_moments(self.dynamics.moment_params())
+        cost: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] = self.cost.expected_cost
+        if exploration and self.cost_exploration != 0.0:
+            cost = partial(self.cost.exploring_cost, b=self.cost_exploration)
         # policy, dynamics, horizon, cost, checkpoint: the same for both state layouts
         args = (
             self.policy.moment_match,
             dynamics,
             horizon or self.horizon,
-            self.cost.expected_cost,
+            cost,
             self.checkpoint,
         )
         if self.angle_layout is not None:
@@ -481,7 +500,7 @@ class PiPILCO(BaseAlgorithm):
     def _lbfgs_policy(self) -> dict[str, Any]:
         """L-BFGS on the predicted return; a NaN/inf objective restores the best parameters."""
         return minimise_lbfgs(
-            lambda: self.predict_trajectory()[2].sum(),
+            lambda: self.predict_trajectory(exploration=True)[2].sum(),
             list(self.policy.parameters()),
             self.policy_iterations,
             on_nonfinite=lambda why: self.logger.log(

@@ -38,6 +38,7 @@ _HYPERPARAMETERS = (
     "episode_steps",
     "n_random_episodes",
     "random_action_hold",
+    "cost_exploration",
     "policy_iterations",
     "gp_iterations",
     "sparse_threshold",

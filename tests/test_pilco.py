@@ -50,6 +50,38 @@ def test_run(pi, policy):
     assert model.action_space.contains(action.astype(np.float32))
 
 
+def test_exploring_cost_is_mean_plus_b_std_of_the_cost():
+    env = pi_mdp.PiMDPWrapper(gym.make("pi_mdp/Pendulum-v0", context={"m": 2.0, "l": 0.5}))
+    cost = small_model(env).cost
+    g = torch.Generator().manual_seed(3)
+    m = torch.tensor([0.8, 0.3, 0.5], dtype=torch.float64)  # near upright: c is uncertain
+    a = torch.randn(3, 3, dtype=torch.float64, generator=g)
+    S = 0.1 * a @ a.T
+    # Monte Carlo in natural units, the cost's own: x = Φ_Π⁻¹(Π sample)
+    x = torch.distributions.MultivariateNormal(m, S).sample((200_000,)) * cost.to_natural
+    d = x - cost.target
+    c = 1 - torch.exp(-0.5 * ((d @ cost.weight) * d).sum(-1))
+    for b in (-0.2, 0.5):
+        expected = c.mean() + b * c.std()
+        assert float(cost.exploring_cost(m, S, b)) == pytest.approx(float(expected), abs=3e-3)
+    assert c.std() > 0.05  # the std term is not negligible here
+
+
+def test_cost_exploration_changes_the_objective_not_the_predictions():
+    plain = small_model(pendulum()).learn(STEPS)
+    means, covs, costs = plain.predict_trajectory()
+    torch.testing.assert_close(plain.predict_trajectory(exploration=True)[2], costs, rtol=0, atol=0)
+    plain.cost_exploration = -0.2
+    torch.testing.assert_close(plain.predict_trajectory()[2], costs, rtol=0, atol=0)
+    exploring = plain.predict_trajectory(exploration=True)[2]
+    # each step's objective is E[c] - 0.2 std[c] of the state it reaches
+    expected = torch.stack(
+        [plain.cost.exploring_cost(m, S, -0.2) for m, S in zip(means[1:], covs[1:], strict=True)]
+    )
+    torch.testing.assert_close(exploring, expected)
+    assert torch.all(exploring < costs)
+
+
 @pytest.mark.parametrize("hold", [1, 3])
 def test_random_actions_are_held_for_random_action_hold_steps(hold):
     model = small_model(pendulum(False), random_action_hold=hold)
@@ -442,6 +474,8 @@ def test_bad_settings_and_env_without_cost():
     for name, value in [
         ("n_random_episodes", 1.5),
         ("random_action_hold", 0),
+        ("cost_exploration", float("nan")),
+        ("cost_exploration", "-0.2"),
         ("num_inducing", 0),
         ("sparse_threshold", -1),
     ]:
@@ -555,8 +589,15 @@ def test_policy_restarts_keep_the_best_policy():
 
 def test_save_load_keeps_angles_and_restarts(tmp_path):
     # training after a load must go on with the same settings
-    model = small_model(cartpole(), angle_observations=[(1, 2)], policy_restarts=2).learn(STEPS)
+    model = small_model(
+        cartpole(),
+        angle_observations=[(1, 2)],
+        policy_restarts=2,
+        random_action_hold=2,
+        cost_exploration=-0.2,
+    ).learn(STEPS)
     model.save(tmp_path / "m.zip")
     loaded = PiPILCO.load(tmp_path / "m.zip")
     assert loaded.policy_restarts == 2
+    assert loaded.random_action_hold == 2 and loaded.cost_exploration == -0.2
     assert loaded.angle_observations == [(1, 2)]
