@@ -8,7 +8,6 @@ cost is evaluated in natural units through Φ_Π⁻¹ (Π-PILCO); on a natural e
 from __future__ import annotations
 
 import inspect
-import math
 from collections.abc import Callable, Sequence
 from functools import partial
 from pathlib import Path
@@ -25,7 +24,14 @@ from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import VecEnv
 
 from pi_pilco.angles import AngleLayout, angle_pairs, angle_rollout, initial_state_distribution
-from pi_pilco.common import EnvCost, check_spaces, env_cost, pi_units_of, units_mismatch
+from pi_pilco.common import (
+    EnvCost,
+    check_settings,
+    check_spaces,
+    env_cost,
+    pi_units_of,
+    units_mismatch,
+)
 from pi_pilco.gp_model import GPDynamicsModel, MomentParams
 from pi_pilco.logging import log_iteration
 from pi_pilco.moment_matching import GPMomentParams, gp_moment_match, rollout
@@ -128,37 +134,20 @@ class PiPILCO(BaseAlgorithm):
         device: str = "cpu",
         _init_setup_model: bool = True,
     ) -> None:
-        for name, value in (
-            ("horizon", horizon),
-            ("action_repeat", action_repeat),
-            ("random_action_hold", random_action_hold),
-            ("policy_iterations", policy_iterations),
-            ("gp_iterations", gp_iterations),
-            ("initial_state_samples", initial_state_samples),
-        ):
-            if not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        if not isinstance(n_random_episodes, int) or n_random_episodes < 1:
-            raise ValueError(
-                f"n_random_episodes must be an integer >= 1 (the GP needs data), got "
-                f"{n_random_episodes!r}"
-            )
-        for name, value in (("sparse_threshold", sparse_threshold), ("num_inducing", num_inducing)):
-            if not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        if episode_steps is not None and (
-            episode_steps < action_repeat or episode_steps % action_repeat
-        ):
-            raise ValueError(
-                f"episode_steps must be a positive multiple of action_repeat={action_repeat}, "
-                f"got {episode_steps}"
-            )
-        if (
-            isinstance(cost_exploration, bool)
-            or not isinstance(cost_exploration, int | float)
-            or not math.isfinite(cost_exploration)
-        ):
-            raise ValueError(f"cost_exploration must be a finite number, got {cost_exploration!r}")
+        check_settings(
+            horizon=horizon,
+            action_repeat=action_repeat,
+            episode_steps=episode_steps,
+            n_random_episodes=n_random_episodes,
+            random_action_hold=random_action_hold,
+            policy_iterations=policy_iterations,
+            gp_iterations=gp_iterations,
+            sparse_threshold=sparse_threshold,
+            num_inducing=num_inducing,
+            cost_exploration=cost_exploration,
+            initial_state_samples=initial_state_samples,
+            policy_restarts=policy_restarts,
+        )
         if str(device) != "cpu":
             raise ValueError(f"PiPILCO runs on the CPU in float64, got device={device!r}")
         if isinstance(env, str):
@@ -197,8 +186,6 @@ class PiPILCO(BaseAlgorithm):
             None if angle_observations is None else angle_pairs(angle_observations)
         )
         self.angle_layout: AngleLayout | None = None
-        if not isinstance(policy_restarts, int) or policy_restarts < 0:
-            raise ValueError(f"policy_restarts must be an integer >= 0, got {policy_restarts!r}")
         self.policy_restarts = policy_restarts
         # training data at the model's control interval, in model units
         self.inputs = np.zeros((0, 0))

@@ -399,9 +399,9 @@ def test_nan_objective_keeps_best_parameters(monkeypatch):
     calls = {"n": 0}
     original = PiPILCO.predict_trajectory
 
-    def flaky(self, horizon=None):
+    def flaky(self, horizon=None, exploration=False):
         calls["n"] += 1
-        means, covs, costs = original(self, horizon)
+        means, covs, costs = original(self, horizon, exploration)
         if calls["n"] == 3:
             costs = costs * float("nan")
         return means, covs, costs
@@ -422,9 +422,9 @@ def test_nan_objective_leaves_the_optimiser_its_budget(monkeypatch):
     calls = {"n": 0}
     original = PiPILCO.predict_trajectory
 
-    def flaky(self, horizon=None):
+    def flaky(self, horizon=None, exploration=False):
         calls["n"] += 1
-        means, covs, costs = original(self, horizon)
+        means, covs, costs = original(self, horizon, exploration)
         if calls["n"] in (3, 9):
             costs = costs * float("nan")
         return means, covs, costs
