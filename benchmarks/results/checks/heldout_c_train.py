@@ -3,15 +3,18 @@
 PILCO's training stops once strict success at the nominal context reaches 0.9 on the
 study's own evaluation states (seed 12345), so the study's R(c_train) and "solved at
 c_train" are in-sample for those 100 initial states (docs/benchmarks.md). This evaluates
-every PILCO cell of ``benchmarks/results/paper`` at the nominal context on 100 other initial
-states (seed 2024, otherwise the study's protocol: 200 steps of 0.05 s, the same start
-noise) and writes ``heldout_c_train.json`` beside this script. From the repository root::
+every PILCO cell of a study folder at the nominal context on 100 other initial states
+(seed 2024, otherwise the study's protocol: 200 steps of 0.05 s, the same start noise),
+writes ``heldout_c_train.json`` into the folder and prints the per-seed training table
+(episodes, seconds of interaction, wall time, in-sample and held-out strict success) as
+Markdown. From the repository root::
 
-    python benchmarks/results/checks/heldout_c_train.py
+    python benchmarks/results/checks/heldout_c_train.py benchmarks/results/paper
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
@@ -19,18 +22,18 @@ from benchmarks._io import command_line, machine, write_json_atomic
 from benchmarks.evaluation import evaluate
 from benchmarks.sweep import Cell, load_cell_policy
 
-ROOT = Path(__file__).resolve().parents[1] / "paper"
-OUT = Path(__file__).with_name("heldout_c_train.json")
 HELDOUT_SEED = 2024
 
 
-def main() -> None:
-    study = json.loads((ROOT / "study.json").read_text())
-    ev = study["eval"]
+def heldout_rows(root: Path) -> list[dict[str, object]]:
+    """One row per trained PILCO cell of ``root``."""
+    ev = json.loads((root / "study.json").read_text())["eval"]
     rows = []
-    for folder in sorted((ROOT / "cells").glob("*-pilco-*")):
+    for folder in sorted((root / "cells").glob("*-pilco-*")):
+        if not (folder / "model.zip").exists() or not (folder / "train.json").exists():
+            continue  # not trained (yet)
         record = json.loads((folder / "train.json").read_text())
-        cell = Cell(**json.loads((folder / "eval_length.json").read_text())["cell"])
+        cell = Cell(folder.name.split("-")[0], "pilco", record["variant"], record["seed"])
         policy, transform, interval = load_cell_policy(cell, folder)
         res = evaluate(
             policy,
@@ -42,26 +45,42 @@ def main() -> None:
             control_interval=interval,
             transform=transform,
         )
-        row = {
-            "cell": folder.name,
-            "solved": record["solved"],
-            "in_sample_strict": record["final_success_strict"],
-            "heldout_strict": float(res.success_strict.mean()),
-            "heldout_mean_return": float(res.returns.mean()),
-        }
-        rows.append(row)
+        rows.append(
+            {
+                "cell": folder.name,
+                "solved": record["solved"],
+                "episodes": record["episodes"],
+                "interaction_seconds": record["interaction_seconds"],
+                "train_wall_seconds": round(record["train_wall_seconds"], 1),
+                "in_sample_strict": record["final_success_strict"],
+                "heldout_strict": float(res.success_strict.mean()),
+                "heldout_mean_return": float(res.returns.mean()),
+            }
+        )
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("root", type=Path, help="study folder (holds study.json and cells/)")
+    root = parser.parse_args().root
+    rows = heldout_rows(root)
+    print(
+        "| cell | solved | episodes | interaction s | wall s | strict (stop states) "
+        "| strict (held out) |\n|---|---|---|---|---|---|---|"
+    )
+    for r in rows:
         print(
-            f"{folder.name:32s} solved {row['solved']!s:5s} strict in-sample "
-            f"{row['in_sample_strict']:.2f} held-out {row['heldout_strict']:.2f}",
-            flush=True,
+            f"| {r['cell']} | {r['solved']} | {r['episodes']} | {r['interaction_seconds']:g} | "
+            f"{r['train_wall_seconds']:.0f} | {r['in_sample_strict']:.2f} | "
+            f"{r['heldout_strict']:.2f} |"
         )
     write_json_atomic(
-        OUT,
+        root / "heldout_c_train.json",
         {
             "command": command_line(),
             "machine": machine(),
             "about": __doc__.splitlines()[0],
-            "study_eval_seed": ev["seed"],
             "heldout_seed": HELDOUT_SEED,
             "rows": rows,
         },
