@@ -114,8 +114,8 @@ class EnvCost:
 
     def exploring_cost(self, m: torch.Tensor, S: torch.Tensor, b: float) -> torch.Tensor:
         """``E[c] + b·std[c]`` (PILCO's exploration term, MATLAB PILCO's ``cost.expl``):
-        ``b < 0`` rewards uncertainty about the cost, which is high where the model has
-        not seen the state near the target, ``b > 0`` penalises it.
+        ``b < 0`` rewards uncertainty about the cost (a state distribution spread across the
+        cost's edge, as where the model is unsure near the target), ``b > 0`` penalises it.
 
         :param m: state mean in model units. :param S: its covariance.
         :param b: weight of the cost's standard deviation.

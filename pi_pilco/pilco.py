@@ -67,9 +67,9 @@ class PiPILCO(BaseAlgorithm):
         action_repeat``).
     :param n_random_episodes: episodes with uniformly random actions before the first fit.
     :param random_action_hold: model steps each random action is held (1: a new uniform draw
-        every model step). Held actions excite slow modes that i.i.d. draws average out: on
-        the cart-pole, i.i.d. forces every 0.1 s barely swing a light pole, held ones make it
-        swing over the top, so the first GP sees more of the state space.
+        every model step). Held actions excite slow modes that i.i.d. draws average out (on
+        the cart-pole, forces held 0.3 s swing the pole over the top where forces redrawn
+        every 0.1 s barely move it); there it did not speed up learning, see the PILCO page.
     :param policy_iterations: L-BFGS iterations of each policy optimisation.
     :param gp_iterations: L-BFGS iterations of each GP hyperparameter fit.
     :param sparse_threshold: above this many data points the GP uses inducing points.
@@ -79,8 +79,9 @@ class PiPILCO(BaseAlgorithm):
     :param cost_weight: its weight matrix W (default: the env's ``reward_weight``).
     :param cost_exploration: weight ``b`` of the cost's predicted standard deviation in the
         policy objective, ``E[c] + b·std[c]`` per step (MATLAB PILCO's ``cost.expl``; Deisenroth
-        suggests ``b = -0.2``). Negative values seek states whose cost the model is unsure of;
-        0 (default) is the plain expected cost. Predicted returns are logged without it.
+        suggests ``b = -0.2``). Negative values favour predicted states whose cost is uncertain
+        (a state distribution spread across the cost's edge), an exploration bonus; 0 (default)
+        is the plain expected cost. Predicted returns are logged without it.
     :param initial_state_samples: resets sampled to estimate the initial state distribution.
     :param checkpoint: recompute rollout steps in the backward pass (memory O(one step)).
     :param angle_observations: ``(cos index, sin index)`` of each angle held in the observation

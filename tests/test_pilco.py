@@ -58,7 +58,8 @@ def test_exploring_cost_is_mean_plus_b_std_of_the_cost():
     a = torch.randn(3, 3, dtype=torch.float64, generator=g)
     S = 0.1 * a @ a.T
     # Monte Carlo in natural units, the cost's own: x = Φ_Π⁻¹(Π sample)
-    x = torch.distributions.MultivariateNormal(m, S).sample((200_000,)) * cost.to_natural
+    eps = torch.randn(200_000, 3, dtype=torch.float64, generator=g)
+    x = (m + eps @ torch.linalg.cholesky(S).T) * cost.to_natural
     d = x - cost.target
     c = 1 - torch.exp(-0.5 * ((d @ cost.weight) * d).sum(-1))
     for b in (-0.2, 0.5):
