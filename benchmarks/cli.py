@@ -192,7 +192,13 @@ def cmd_reproduce(args: argparse.Namespace) -> None:
 
 
 def cmd_oracle(args: argparse.Namespace) -> None:
-    from benchmarks.oracle import load_oracle, oracle_markdown, oracle_runs, run_oracle
+    from benchmarks.oracle import (
+        load_oracle,
+        oracle_kind,
+        oracle_markdown,
+        oracle_runs,
+        run_oracle,
+    )
     from benchmarks.registry import algo_config, check_pilco_values
     from benchmarks.report import write_report
 
@@ -200,7 +206,7 @@ def cmd_oracle(args: argparse.Namespace) -> None:
     override = _set_pairs(args.set) if args.set else None
     check_pilco_values(algo_config("pilco", args.env, override), "--set")  # before any work
     root = Path(args.out)
-    kind = "oracle_time_scaled" if args.time_scaled else "oracle"
+    kind = oracle_kind(args.time_scaled)
     runs = oracle_runs(args.env, args.points, args.seed)
     done = sum((root / kind / name / "train.json").exists() for name, *_ in runs)
     print(f"{kind} {args.env}: {len(runs)} runs -> {root / kind}", flush=True)

@@ -28,6 +28,7 @@ __all__ = [
     "DEFAULT_POINTS",
     "KINDS",
     "load_oracle",
+    "oracle_kind",
     "oracle_markdown",
     "oracle_runs",
     "run_oracle",
@@ -36,6 +37,12 @@ __all__ = [
 
 #: oracle variants: folder name -> title in the report
 KINDS = {"oracle": "settings in seconds", "oracle_time_scaled": "settings scaled with √(l/g)"}
+
+
+def oracle_kind(time_scaled: bool) -> str:
+    """The oracle's folder under the study root (a key of :data:`KINDS`)."""
+    return "oracle_time_scaled" if time_scaled else "oracle"
+
 
 #: points per axis of the oracle's grid (5 x 5 multipliers in [0.5, 1.5])
 DEFAULT_POINTS = 5
@@ -108,7 +115,7 @@ def run_oracle(
     from benchmarks.train import train_pilco
 
     base = algo_config("pilco", system, override)
-    kind = "oracle_time_scaled" if time_scaled else "oracle"
+    kind = oracle_kind(time_scaled)
     runs = oracle_runs(system, points, seed)
     records = []
     for name, _, length, context in runs:

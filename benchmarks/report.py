@@ -168,7 +168,9 @@ def write_report(root: Path, command: str, figures: bool = True) -> Path:
     :raises ConfigError: if ``root`` holds neither ``cells/`` nor ``oracle/`` (a mistyped
         path).
     """
-    if not any((root / d).is_dir() for d in ("cells", "oracle", "oracle_time_scaled")):
+    from benchmarks.oracle import KINDS
+
+    if not any((root / d).is_dir() for d in ("cells", *KINDS)):
         raise ConfigError(f"{root} is not a study folder: it holds no cells/ (nor oracle/)")
     report = root / "report"
     with exclusive_lock(report / ".lock", "this report"):  # creates the folder
@@ -203,15 +205,15 @@ def _write_report(root: Path, report: Path, command: str, figures: bool) -> Path
         if (o := load_oracle(root, s, kind)) is not None
     }
     figure_paths: list[Path] = []
-    # figures (and their data) of systems no longer in the study would be stale: those that
-    # this report does not rewrite are removed, once the new ones are written, so that a
-    # killed report never leaves a summary without figures
-    before = {p: p.stat().st_mtime_ns for pat in _FIGURE_PATTERNS for p in report.glob(pat)}
-    if figures and (agg or oracles):
-        from benchmarks.plots import all_figures
-
-        figure_paths = all_figures(agg, groups, report, oracles)
     if figures:
+        # figures (and their data) of systems no longer in the study would be stale: those
+        # that this report does not rewrite are removed, once the new ones are written, so
+        # that a killed report never leaves a summary without figures
+        before = {p: p.stat().st_mtime_ns for pat in _FIGURE_PATTERNS for p in report.glob(pat)}
+        if agg or oracles:
+            from benchmarks.plots import all_figures
+
+            figure_paths = all_figures(agg, groups, report, oracles)
         for path, mtime in before.items():
             if path not in figure_paths and path.exists() and path.stat().st_mtime_ns == mtime:
                 path.unlink()

@@ -109,8 +109,12 @@ class EnvCost:
         On a Π env the Gaussian is first mapped by Φ_Π⁻¹, which is exact: the map is diagonal
         linear, so the natural mean is ``m / k`` and the covariance ``S / (k kᵀ)``.
         """
+        return saturating_cost(*self._natural(m, S), self.target, self.weight)
+
+    def _natural(self, m: torch.Tensor, S: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The Gaussian ``N(m, S)`` in natural units (Φ_Π⁻¹ is diagonal linear)."""
         k_inv = self.to_natural
-        return saturating_cost(m * k_inv, S * torch.outer(k_inv, k_inv), self.target, self.weight)
+        return m * k_inv, S * torch.outer(k_inv, k_inv)
 
     def exploring_cost(self, m: torch.Tensor, S: torch.Tensor, b: float) -> torch.Tensor:
         """``E[c] + b·std[c]`` (PILCO's exploration term, MATLAB PILCO's ``cost.expl``):
@@ -120,10 +124,7 @@ class EnvCost:
         :param m: state mean in model units. :param S: its covariance.
         :param b: weight of the cost's standard deviation.
         """
-        k_inv = self.to_natural
-        mean, var = saturating_cost(
-            m * k_inv, S * torch.outer(k_inv, k_inv), self.target, self.weight, True
-        )
+        mean, var = saturating_cost(*self._natural(m, S), self.target, self.weight, True)
         # sqrt has an infinite slope at 0: a floor keeps the gradient finite
         return mean + b * var.clamp_min(1e-12).sqrt()
 
