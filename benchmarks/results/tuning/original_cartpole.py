@@ -8,6 +8,7 @@ seed is a folder ``original_cartpole/<variant>-seed<N>`` with ``train.json`` and
 ``model.zip``, and a finished seed is not run again. Run from the repository root::
 
     python benchmarks/results/tuning/original_cartpole.py natural 0 1 2 3 4
+    python benchmarks/results/tuning/original_cartpole.py natural 1 2 --max-episodes 5  # ≤ 20 s
 """
 
 from __future__ import annotations
@@ -27,8 +28,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("variant", choices=["natural", "pi"])
     parser.add_argument("seeds", type=int, nargs="+")
+    parser.add_argument("--max-episodes", type=int, help="stop after this many episodes")
     args = parser.parse_args()
-    cfg = algo_config("pilco", "cartpole")
+    override = None if args.max_episodes is None else {"train": {"max_episodes": args.max_episodes}}
+    cfg = algo_config("pilco", "cartpole", override)
     for seed in args.seeds:
         folder = OUT / f"{args.variant}-seed{seed}"
         result = train_pilco(
