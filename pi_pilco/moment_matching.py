@@ -93,21 +93,34 @@ def _vjp_by_autograd(
 
 def _sin_moments(u_max: torch.Tensor, m: torch.Tensor, S: torch.Tensor) -> tuple[torch.Tensor, ...]:
     """:func:`sin_moment_match` and its intermediates: ``(M, V, C, h, ue, m_i - m_j, m_i + m_j,
-    their cosines, expm1(S), expm1(-S), Vt, O)`` with ``ue = u_max h`` and ``V = O * Vt``."""
-    h = torch.exp(-0.5 * torch.diagonal(S))
+    their cosines, E1, E2, P1, P2)`` with ``ue = u_max h``, ``O = ue_i ue_j / 2``, ``E1 = O
+    expm1(S)``, ``E2 = O expm1(-S)``, ``P1 = O exp(S)``, ``P2 = O exp(-S)`` and ``V = E1 cos(m_i
+    - m_j) - E2 cos(m_i + m_j)``."""
+    d = torch.diagonal(S)
+    h = torch.exp(-0.5 * d)
     ue = u_max * h
     M = ue * torch.sin(m)
     # E[sin a sin b] = (E cos(a - b) - E cos(a + b)) / 2, minus the product of the means;
     # symmetric S gives an exactly symmetric V (cos is even)
     dm, sm = m[:, None] - m[None, :], m[:, None] + m[None, :]
     cd, cs = torch.cos(dm), torch.cos(sm)
-    e1, e2 = torch.expm1(S), torch.expm1(-S)
-    Vt = e1 * cd - e2 * cs
-    O = 0.5 * torch.outer(ue, ue)
-    V = O * Vt
+    # O exp(±S) = u_i u_j exp(-(S_ii + S_jj)/2 ± S_ij) / 2 <= u_i u_j / 2 (|S_ij| <= the mean of
+    # the variances): one exponent, finite for any variance (gSin.m), where O (underflow) times
+    # exp(S) (overflow) is 0·inf once a variance passes ~700, as an angle's does after a few
+    # uncertain turns. expm1 keeps the small-variance moments exact; where the mean variance
+    # exceeds 50, O <= e^-50 u_i u_j and the difference loses nothing that matters.
+    uu = 0.5 * torch.outer(u_max, u_max)
+    lq = -0.5 * (d[:, None] + d[None, :])
+    P1, P2 = uu * torch.exp(lq + S), uu * torch.exp(lq - S)
+    O = uu * torch.exp(lq)
+    small = lq > -50.0
+    Sc = S.clamp(-50.0, 50.0)  # the expm1 branch stays finite where it is not used
+    E1 = torch.where(small, O * torch.expm1(Sc), P1 - O)
+    E2 = torch.where(small, O * torch.expm1(-Sc), P2 - O)
+    V = E1 * cd - E2 * cs
     # Stein's lemma: Cov[x, sin x_j] = S[:, j] E[cos x_j]
     C = torch.diag(ue * torch.cos(m))
-    return M, V, C, h, ue, dm, sm, cd, cs, e1, e2, Vt, O
+    return M, V, C, h, ue, dm, sm, cd, cs, E1, E2, P1, P2
 
 
 class _SinMomentMatch(torch.autograd.Function):
@@ -121,8 +134,8 @@ class _SinMomentMatch(torch.autograd.Function):
         m: torch.Tensor,
         S: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        M, V, C, *inter = _sin_moments(u_max, m, S)
-        ctx.save_for_backward(u_max, m, S, *inter)
+        M, V, C, _h, *inter = _sin_moments(u_max, m, S)
+        ctx.save_for_backward(u_max, m, S, *inter, V)
         return M, V, C
 
     @staticmethod
@@ -133,24 +146,25 @@ class _SinMomentMatch(torch.autograd.Function):
         gC: torch.Tensor,
     ) -> tuple[torch.Tensor | None, ...]:
         saved = ctx.saved_tensors  # type: ignore[attr-defined]
-        u_max, m, S, h, ue, dm, sm, cd, cs, e1, e2, Vt, O = saved
+        u_max, m, S, ue, dm, sm, cd, cs, E1, E2, P1, P2, V = saved
         need = ctx.needs_input_grad  # type: ignore[attr-defined]
         if torch.is_grad_enabled():  # create_graph: differentiate the plain ops
             return _vjp_by_autograd(_sin_plain, (u_max, m, S), (gM, gV, gC), need)
-        H = gV * O  # d/dVt, Vt = e1 cos(m_i - m_j) - e2 cos(m_i + m_j)
-        gO = gV * Vt
         gCd = torch.diagonal(gC)
         sin_m, cos_m = torch.sin(m), torch.cos(m)
-        g_ue = gM * sin_m + gCd * cos_m + 0.5 * ((gO + gO.T) @ ue)
+        # ue_i dV_ij/due_i = V_ij (V is bilinear in ue): g_ue * ue without dividing by ue,
+        # which underflows to 0 for a large variance
+        g_ue_ue = ue * (gM * sin_m + gCd * cos_m) + ((gV + gV.T) * V).sum(1)
         gm = ue * (gM * cos_m - gCd * sin_m)
-        g_sm = H * e2 * torch.sin(sm)
+        g_sm = gV * E2 * torch.sin(sm)
         gm = gm + g_sm.sum(1) + g_sm.sum(0)
         if m.shape[0] > 1:  # sin(m_i - m_i) = 0
-            g_dm = H * e1 * torch.sin(dm)
+            g_dm = gV * E1 * torch.sin(dm)
             gm = gm - g_dm.sum(1) + g_dm.sum(0)
-        gS = H * ((e1 + 1.0) * cd + (e2 + 1.0) * cs)  # d expm1(+-S) = +-exp(+-S)
-        gS = gS - torch.diag(0.5 * g_ue * ue)  # ue = u_max exp(-diag(S) / 2)
-        return g_ue * h if need[0] else None, gm, gS
+        gS = gV * (P1 * cd + P2 * cs)  # d/dS of O expm1(±S) = ±O exp(±S)
+        gS = gS - torch.diag(0.5 * g_ue_ue)  # ue = u_max exp(-diag(S) / 2)
+        # u_max is a positive amplitude (an action bound, or 1 for sines of angles)
+        return g_ue_ue / u_max if need[0] else None, gm, gS
 
 
 def _sin_plain(

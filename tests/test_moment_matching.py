@@ -179,6 +179,47 @@ def test_sin_vs_monte_carlo(F: int) -> None:
     _assert_mc(S @ C, _cov_stats(x, u), "Cov[x, u]")
 
 
+@pytest.mark.parametrize("big", [60.0, 800.0])
+def test_sin_at_huge_variance_is_finite_and_exact(big: float) -> None:
+    """An angle whose predicted variance has grown past e^709's reach (800 rad², as after a
+    few uncertain turns) beside a certain one: the moments stay finite and match Monte Carlo
+    (the wrapped angle is then uniform: mean 0, Var[sin] = u²/2); 60 rad² takes the other
+    branch of the covariance formula. Before, 0·inf made the whole covariance NaN."""
+    m = torch.tensor([0.3, -1.1], dtype=DT)
+    S = torch.tensor([[big, 0.9], [0.9, 0.05]], dtype=DT)
+    u_max = torch.tensor([2.0, 0.7], dtype=DT)
+    M, V, C = sin_moment_match(u_max, m, S)
+    assert torch.isfinite(M).all() and torch.isfinite(V).all() and torch.isfinite(C).all()
+    torch.testing.assert_close(V[0, 0], torch.tensor(2.0, dtype=DT), rtol=1e-12, atol=0)
+    x = _sample(m, S, N_MC, seed=23)
+    u = u_max * torch.sin(x)
+    _assert_mc(M, u, "mean")
+    _assert_mc(V, _cov_stats(u, u), "covariance")
+    _assert_mc(S @ C, _cov_stats(x, u), "Cov[x, u]")
+
+
+def test_sin_gradients_at_huge_variance() -> None:
+    """Finite differences through both branches (mean variances above and below 50) and past
+    the overflow of exp(S); the one-node backward agrees with autograd through the plain ops."""
+    for big in (40.0, 70.0, 900.0):
+        m = torch.tensor([0.4, 1.2], dtype=DT, requires_grad=True)
+        L = torch.tensor([[math.sqrt(big), 0.0], [0.3, 0.4]], dtype=DT, requires_grad=True)
+        u_max = torch.tensor([1.0, 2.0], dtype=DT, requires_grad=True)
+
+        def out(u, m, L, plain: bool = False):
+            return (mm._sin_plain if plain else sin_moment_match)(u, m, _S_from_L(L))
+
+        assert torch.autograd.gradcheck(out, (u_max, m, L))
+        ct = [torch.ones(2, dtype=DT), torch.ones(2, 2, dtype=DT), torch.ones(2, 2, dtype=DT)]
+        for a, b in zip(
+            torch.autograd.grad(out(u_max, m, L), (u_max, m, L), ct),
+            torch.autograd.grad(out(u_max, m, L, plain=True), (u_max, m, L), ct),
+            strict=True,
+        ):
+            assert torch.isfinite(a).all()
+            torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-13)
+
+
 # ----------------------------------------------------------------------------------------------
 # 4. saturating cost
 # ----------------------------------------------------------------------------------------------
