@@ -8,7 +8,8 @@ seed is a folder ``original_cartpole/<variant>-seed<N>`` with ``train.json`` and
 ``model.zip``, and a finished seed is not run again. Run from the repository root::
 
     python benchmarks/results/tuning/original_cartpole.py natural 0 1 2 3 4
-    python benchmarks/results/tuning/original_cartpole.py natural 1 2 --max-episodes 5  # ≤ 20 s
+    python benchmarks/results/tuning/original_cartpole.py natural 0 1 --max-episodes 5 \
+        --out benchmarks/results/tuning/original_cartpole_20s   # at most the 20 s goal
 """
 
 from __future__ import annotations
@@ -29,11 +30,12 @@ def main() -> None:
     parser.add_argument("variant", choices=["natural", "pi"])
     parser.add_argument("seeds", type=int, nargs="+")
     parser.add_argument("--max-episodes", type=int, help="stop after this many episodes")
+    parser.add_argument("--out", type=Path, default=OUT, help="folder of the seed folders")
     args = parser.parse_args()
     override = None if args.max_episodes is None else {"train": {"max_episodes": args.max_episodes}}
     cfg = algo_config("pilco", "cartpole", override)
     for seed in args.seeds:
-        folder = OUT / f"{args.variant}-seed{seed}"
+        folder = args.out / f"{args.variant}-seed{seed}"
         result = train_pilco(
             ENV_ID,
             args.variant,
