@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Any
 
-from pi_mdp.units import Dimension, dimension
+from pi_mdp.units import Dimension, check_unit
 
 __all__ = ["BuckinghamError", "PiBasis", "PiGroup", "buckingham", "check_context_value"]
 
@@ -200,7 +200,7 @@ def _parse_all(kind: str, units: Mapping[str, Any]) -> dict[str, Dimension]:
         if not isinstance(name, str) or not name:
             raise BuckinghamError(f"{kind} names must be non-empty strings, got {name!r}")
         try:
-            parsed[name] = dimension(unit)
+            parsed[name] = check_unit(unit)
         except ValueError as exc:
             raise BuckinghamError(f"{kind} {name!r}: {exc}") from exc
     return parsed

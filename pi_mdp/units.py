@@ -3,6 +3,13 @@
 A :class:`Dimension` is the vector of exponents of a unit over the base dimensions that pint
 knows (``[mass]``, ``[length]``, ``[time]``, ``[temperature]``, ``[current]``, ...). Angles are
 dimensionless, as pint treats them: ``dimension("rad/s") == dimension("1/s")``.
+
+The toolkit reads only the *dimension* of a unit and never converts values. :func:`check_unit`,
+which every declaration of units goes through (:func:`~pi_mdp.buckingham`,
+:class:`~pi_mdp.UnitSpec`, :class:`~pi_mdp.PiMDPWrapper`), refuses two known traps of that
+reading: pint's ``"Nm"`` is a textile yarn count (dimension ``[length]/[mass]``), not a
+newton-metre, and an angle or ratio with a numeric factor (``"deg"``, ``"rpm"``,
+``"percent"``) is a pure number whose factor would be silently dropped.
 """
 
 from __future__ import annotations
@@ -14,7 +21,7 @@ from typing import Any
 
 import pint
 
-__all__ = ["Dimension", "UnitError", "dimension", "unit_registry"]
+__all__ = ["Dimension", "UnitError", "check_unit", "dimension", "unit_registry"]
 
 
 class UnitError(ValueError):
@@ -124,3 +131,69 @@ def dimension(unit: Any) -> Dimension:
     if dimensionality is None:
         raise UnitError(f"not a unit: {unit!r} (of type {type(unit).__name__})")
     return Dimension(dict(dimensionality))
+
+
+#: what people usually mean by units that pint reads as a textile yarn count (``number_meter``)
+_YARN_COUNT_FIXES = {"Nm": "N*m", "Nms": "N*m*s", "kNm": "kN*m", "mNm": "mN*m", "MNm": "MN*m"}
+
+
+def _suggest_product(unit: str) -> str:
+    for wrong, right in sorted(_YARN_COUNT_FIXES.items(), key=lambda kv: -len(kv[0])):
+        if wrong in unit:
+            return unit.replace(wrong, right)
+    return "N*m"
+
+
+def check_unit(unit: Any) -> Dimension:
+    """:func:`dimension` of a declared unit, refusing the known traps of pint's reading.
+
+    * A yarn count: pint reads ``"Nm"`` (and ``"Nms"``, ``"kNm"``) as ``number_meter``, a
+      textile unit of dimension ``[length]/[mass]``; a torque is ``"N*m"``.
+    * A dimensionless unit with a factor: ``"deg"`` is the pure number π/180 to pint (angles
+      are dimensionless), ``"rpm"`` is 2π/60 rad/s, ``"percent"`` 0.01. The toolkit reads only
+      dimensions and never converts values, so the factor would be dropped without a word:
+      Π of an angular speed in deg/s would be 180/π times the dimensionless group. Declare
+      ``"rad"``, ``"rad/s"`` or ``"1"`` and give the env's values in those units (e.g.
+      ``np.deg2rad``).
+
+    Dimensional units with a factor (``"cm"``, ``"ms"``, ``"hN"``) are accepted: a Π-group
+    of consistent units is then a constant multiple of the SI one, the same at every context.
+
+    :param unit: anything :func:`dimension` accepts.
+    :return: its dimension.
+    :raises UnitError: if the unit cannot be parsed or is one of the traps above.
+    """
+    dim = dimension(unit)
+    if not isinstance(unit, str):
+        return dim
+    registry = unit_registry()
+    parsed = registry.parse_expression(unit.strip())
+    if not isinstance(parsed, registry.Quantity):
+        return dim
+    for name, _power in parsed.unit_items():
+        if name.endswith("number_meter"):
+            yarn = dimension(name)
+            raise UnitError(
+                f"{unit!r} is read by pint as {name} (a textile yarn count, dimension {yarn}), "
+                f"giving dimension {dim}; did you mean {_suggest_product(unit)!r}?"
+            )
+        base = registry.Quantity(1.0, name).to_base_units()
+        base_units = dict(base.unit_items())
+        factor = float(base.magnitude)
+        pure = not base_units or "radian" in base_units
+        if pure and abs(factor - 1.0) > 1e-12:
+            angle = "radian" in base_units
+            coherent = base.units if angle else "(dimensionless)"
+            hint = (
+                "declare the SI unit ('rad', 'rad/s', ...) and give the values in radians "
+                "(e.g. np.deg2rad)"
+                if angle
+                else "declare '1' and give the values as plain fractions"
+            )
+            raise UnitError(
+                f"{unit!r} holds {name}, {'an angle' if angle else 'a ratio'} that pint reads "
+                f"as {factor:.6g} {coherent}, a pure number: the toolkit reads only dimensions "
+                f"and never converts values, so that factor would be dropped and the Π value "
+                f"would be {1.0 / factor:.6g} times the dimensionless group; {hint}"
+            )
+    return dim
