@@ -6,10 +6,11 @@ A twice as narrow cost made the swing-up harder (docs/pilco.md); this trains wit
 one, ``width`` pole lengths, everything else as in ``configs/pilco_cartpole.yaml``, for at
 most 5 episodes (1 random + 4 learned = the 20 s of the goal). The strict-success check
 after each episode is the study's (100 episodes of 10 s, the env's own reward for the
-return). Each run is a folder ``cost_width/w<width>-<variant>-seed<N>`` with
-``train.json`` and ``model.zip``; a finished run is not repeated. From the repository root::
+return). Each run is a folder ``<out>/w<width>-<variant>-seed<N>`` with ``train.json`` and
+``model.zip`` (``--out``, default ``benchmarks/results/tuning/cost_width``); a finished run is
+not repeated. From the repository root::
 
-    python benchmarks/results/tuning/cost_width.py 1.0 natural 1 3
+    python benchmarks/experiments/cost_width.py 1.0 natural 1 3
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from benchmarks.registry import algo_config
 from benchmarks.train import train_pilco
 
 ENV_ID = "pi_mdp/CartpoleSwingup-v0"
-OUT = Path(__file__).parent / "cost_width"
+OUT = Path(__file__).resolve().parents[1] / "results" / "tuning" / "cost_width"
 ENV_WIDTH = 0.5  # the env's cost_width, in pole lengths
 
 
@@ -35,6 +36,7 @@ def main() -> None:
     parser.add_argument("variant", choices=["natural", "pi"])
     parser.add_argument("seeds", type=int, nargs="+")
     parser.add_argument("--max-episodes", type=int, default=5)
+    parser.add_argument("--out", type=Path, default=OUT, help="folder of the run folders")
     args = parser.parse_args()
     env: Any = gym.make(ENV_ID).unwrapped
     weight = env.reward_weight * (ENV_WIDTH / args.width) ** 2
@@ -47,7 +49,7 @@ def main() -> None:
         },
     )
     for seed in args.seeds:
-        folder = OUT / f"w{args.width:g}-{args.variant}-seed{seed}"
+        folder = args.out / f"w{args.width:g}-{args.variant}-seed{seed}"
         tag = f"w={args.width:g} {args.variant} seed {seed}: "
         result = train_pilco(ENV_ID, args.variant, seed, cfg, folder, tag)
         print(

@@ -4,11 +4,12 @@ Trains PILCO (or Π-PILCO) with the study's cart-pole config (``configs/pilco_ca
 on the contextual cart-pole set to the system of Deisenroth & Rasmussen (2011): 0.5 kg cart,
 0.5 kg pole of 0.6 m (their cart friction of 0.1 N·s/m is left out: our env has none).
 Training and the strict-success evaluation (100 episodes of 10 s) use that context; each
-seed is a folder ``original_cartpole/<variant>-seed<N>`` with ``train.json`` and
-``model.zip``, and a finished seed is not run again. Run from the repository root::
+seed is a folder ``<out>/<variant>-seed<N>`` with ``train.json`` and ``model.zip`` (``--out``,
+default ``benchmarks/results/tuning/original_cartpole``), and a finished seed is not run again.
+Run from the repository root::
 
-    python benchmarks/results/tuning/original_cartpole.py natural 0 1 2 3 4
-    python benchmarks/results/tuning/original_cartpole.py natural 0 1 --max-episodes 5 \
+    python benchmarks/experiments/original_cartpole.py natural 0 1 2 3 4
+    python benchmarks/experiments/original_cartpole.py natural 0 1 --max-episodes 5 \
         --out benchmarks/results/tuning/original_cartpole_20s   # at most the 20 s goal
 """
 
@@ -22,7 +23,7 @@ from benchmarks.train import train_pilco
 
 ENV_ID = "pi_mdp/CartpoleSwingup-v0"
 ORIGINAL = {"pole_mass": 0.5, "pole_length": 0.6, "cart_mass": 0.5, "g": 9.81}
-OUT = Path(__file__).parent / "original_cartpole"
+OUT = Path(__file__).resolve().parents[1] / "results" / "tuning" / "original_cartpole"
 
 
 def main() -> None:

@@ -5,11 +5,11 @@ study's own evaluation states (seed 12345), so the study's R(c_train) and "solve
 c_train" are in-sample for those 100 initial states (docs/benchmarks.md). This evaluates
 every PILCO cell of a study folder at the nominal context on 100 other initial states
 (seed 2024, otherwise the study's protocol: 200 steps of 0.05 s, the same start noise),
-writes ``heldout_c_train.json`` into the folder and prints the per-seed training table
-(episodes, seconds of interaction, wall time, in-sample and held-out strict success) as
-Markdown. From the repository root::
+writes ``heldout_c_train.json`` into the folder (or into ``--out``) and prints the per-seed
+training table (episodes, seconds of interaction, wall time, in-sample and held-out strict
+success) as Markdown. From the repository root::
 
-    python benchmarks/results/checks/heldout_c_train.py benchmarks/results/paper
+    python benchmarks/experiments/heldout_c_train.py benchmarks/results/paper
 """
 
 from __future__ import annotations
@@ -63,7 +63,12 @@ def heldout_rows(root: Path) -> list[dict[str, object]]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("root", type=Path, help="study folder (holds study.json and cells/)")
-    root = parser.parse_args().root
+    parser.add_argument(
+        "--out", type=Path, help="folder of heldout_c_train.json (default: the study folder)"
+    )
+    args = parser.parse_args()
+    root = args.root
+    out = root if args.out is None else args.out
     rows = heldout_rows(root)
     print(
         "| cell | solved | episodes | interaction s | wall s | strict (stop states) "
@@ -75,8 +80,9 @@ def main() -> None:
             f"{r['train_wall_seconds']:.0f} | {r['in_sample_strict']:.2f} | "
             f"{r['heldout_strict']:.2f} |"
         )
+    out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(
-        root / "heldout_c_train.json",
+        out / "heldout_c_train.json",
         {
             "command": command_line(),
             "machine": machine(),

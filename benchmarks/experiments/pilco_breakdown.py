@@ -5,12 +5,14 @@ m₀·l₀ (the actuator boundary of the pendulum); the grid's mean strict succe
 multiplier (over masses and seeds) and per mass multiplier (over lengths and seeds); and the
 mean over seeds of the strict success along each 1-D sweep (length alone, mass alone).
 
-    python benchmarks/results/checks/pilco_breakdown.py benchmarks/results/paper
+    python benchmarks/experiments/pilco_breakdown.py benchmarks/results/paper
+
+It prints them; ``--out DIR`` also writes them to ``DIR/pilco_breakdown.txt``.
 """
 
 from __future__ import annotations
 
-import sys
+import argparse
 from collections import defaultdict
 from pathlib import Path
 
@@ -18,8 +20,12 @@ import numpy as np
 
 from benchmarks.report import load_cells
 
+RESULTS = Path(__file__).resolve().parents[1] / "results"
 
-def main(root: Path) -> None:
+
+def breakdown(root: Path) -> list[str]:
+    """The breakdown lines of the PILCO cells of the study folder ``root``."""
+    lines: list[str] = []
     grid: dict[tuple[str, str], list[tuple[float, float]]] = defaultdict(list)
     sweeps: dict[tuple[str, str, str], list[list[float]]] = defaultdict(list)
     axes: dict[tuple[str, str, str], list[float]] = {}
@@ -49,7 +55,7 @@ def main(root: Path) -> None:
                 axes[key] = data[f"{sweep}_multipliers"]
     for (system, variant), values in sorted(grid.items()):
         v = np.asarray(values)
-        print(
+        lines.append(
             f"{system} {variant}: strict, m·l <= m0·l0: {v[:, 0].mean():.2f}; "
             f"m·l > m0·l0: {v[:, 1].mean():.2f}  ({len(v)} seeds)"
         )
@@ -62,14 +68,33 @@ def main(root: Path) -> None:
             pairs = " ".join(
                 f"{a:.2f}:{s:.2f}" for a, s in zip(axes[system, variant, axis], values, strict=True)
             )
-            print(f"{system} {variant} grid, mean strict per {name} multiplier: {pairs}")
+            lines.append(f"{system} {variant} grid, mean strict per {name} multiplier: {pairs}")
     for (system, variant, sweep), runs in sorted(sweeps.items()):
         per_point = np.asarray(runs).mean(0)
         pairs = " ".join(
             f"{a:.2f}:{s:.2f}" for a, s in zip(axes[system, variant, sweep], per_point, strict=True)
         )
-        print(f"{system} {variant} {sweep} sweep, mean strict over seeds: {pairs}")
+        lines.append(f"{system} {variant} {sweep} sweep, mean strict over seeds: {pairs}")
+    return lines
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "root",
+        type=Path,
+        nargs="?",
+        default=RESULTS / "paper",
+        help="study folder (holds cells/); default: the committed study",
+    )
+    parser.add_argument("--out", type=Path, help="also write pilco_breakdown.txt into this folder")
+    args = parser.parse_args()
+    lines = breakdown(args.root)
+    print("\n".join(lines))
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "pilco_breakdown.txt").write_text("\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":
-    main(Path(sys.argv[1] if len(sys.argv) > 1 else "benchmarks/results/paper"))
+    main()

@@ -3,14 +3,16 @@
 With the first ``n`` transitions of a finished study cell, fit the GP and run the policy
 optimisation from ``starts`` fresh random policies; print each one's predicted return (over
 the model horizon) and its strict success and mean return on 20 real 10 s episodes at the
-nominal context. Run from the repository root::
+nominal context (``--out DIR`` also writes them to
+``DIR/restarts_<cell>_n<n>.json``). Run from the repository root::
 
-    python benchmarks/results/tuning/restarts_at_fixed_data.py cartpole-pilco-natural-seed3 200 4
+    python benchmarks/experiments/restarts_at_fixed_data.py cartpole-pilco-natural-seed3 200 4
 """
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 from typing import Any, cast
 
 import gymnasium as gym
@@ -18,18 +20,24 @@ import torch
 from stable_baselines3.common.logger import configure
 
 import pi_mdp
+from benchmarks._io import command_line, machine, write_json_atomic
 from benchmarks.evaluation import evaluate, policy_fn_of
 from pi_pilco import PiPILCO
 
 ENV_ID = "pi_mdp/CartpoleSwingup-v0"
+STUDY = Path(__file__).resolve().parents[1] / "results" / "paper"
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("cell", help="a cart-pole PILCO cell of benchmarks/results/paper")
+    parser.add_argument("cell", help="a cart-pole PILCO cell of the study folder")
     parser.add_argument("n", type=int, help="transitions to keep (40 per 4 s episode)")
     parser.add_argument("starts", type=int, help="fresh random policies to optimise")
     parser.add_argument("--iterations", type=int, default=150, help="L-BFGS iterations")
+    parser.add_argument(
+        "--study", type=Path, default=STUDY, help="study folder (default: the committed study)"
+    )
+    parser.add_argument("--out", type=Path, help="also write the results as JSON into this folder")
     args = parser.parse_args()
     torch.set_num_threads(1)
     env: gym.Env[Any, Any] = gym.make(ENV_ID)
@@ -37,12 +45,13 @@ def main() -> None:
     if "-pi-" in args.cell:
         wrapped = pi_mdp.PiMDPWrapper(env)
         env, transform = wrapped, wrapped.transform
-    path = f"benchmarks/results/paper/cells/{args.cell}/model.zip"
+    path = args.study / "cells" / args.cell / "model.zip"
     model = PiPILCO.load(path, env=env, policy_iterations=args.iterations)
     model.set_logger(configure(None, ["stdout"]))
     model.inputs, model.targets = model.inputs[: args.n], model.targets[: args.n]
     model.dynamics.fit(model.inputs, model.targets, iterations=model.gp_iterations)
     nominal = [cast(Any, env.unwrapped).get_context()]
+    rows = []
     for start in range(args.starts):
         model._initialise_policy()
         result = model._lbfgs_policy()
@@ -57,11 +66,34 @@ def main() -> None:
             transform=transform,
         )
         row = res.summary()[0]
+        predicted = model.horizon - result["best_loss"]
         print(
-            f"start {start}: predicted return {model.horizon - result['best_loss']:.1f} "
+            f"start {start}: predicted return {predicted:.1f} "
             f"strict {row['success_strict']:.2f} return {row['mean_return']:.1f} "
             f"({result['seconds']:.0f} s)",
             flush=True,
+        )
+        rows.append(
+            {
+                "start": start,
+                "predicted_return": float(predicted),
+                "success_strict": float(row["success_strict"]),
+                "mean_return": float(row["mean_return"]),
+                "seconds": float(result["seconds"]),
+            }
+        )
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(
+            args.out / f"restarts_{args.cell}_n{args.n}.json",
+            {
+                "command": command_line(),
+                "machine": machine(),
+                "cell": args.cell,
+                "n": args.n,
+                "iterations": args.iterations,
+                "rows": rows,
+            },
         )
 
 
