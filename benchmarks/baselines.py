@@ -1,4 +1,4 @@
-"""Model-free baselines of the generalisation study (DESIGN §5): SB3 SAC, TD3 and PPO.
+"""Model-free baselines of the generalisation study (docs/benchmarks.md): SB3 SAC, TD3 and PPO.
 
 Variants: ``natural`` (the env as it is), ``pi`` (the same env behind
 :class:`~pi_mdp.PiMDPWrapper`, same per-step reward) and ``dr`` (natural env whose context is
@@ -22,9 +22,10 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import stable_baselines3
 import torch
 import yaml
-from stable_baselines3 import PPO, SAC, TD3
+from stable_baselines3 import PPO
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
@@ -33,6 +34,8 @@ from torch import nn
 
 import pi_mdp  # noqa: F401  (registers the envs)
 from benchmarks._io import command_line, machine, write_json_atomic
+from benchmarks.grids import GRID_BOX
+from benchmarks.registry import CONFIG_DIR, POLE_KEYS, SB3_ALGOS, SB3_VARIANTS, SYSTEM_OF_ENV
 from pi_mdp import PiMDPWrapper
 
 __all__ = [
@@ -47,16 +50,11 @@ __all__ = [
     "train_sb3",
 ]
 
-ALGOS: dict[str, type[BaseAlgorithm]] = {"sac": SAC, "td3": TD3, "ppo": PPO}
-VARIANTS = ("natural", "pi", "dr")
-CONFIGS = Path(__file__).resolve().parent / "configs"
-SYSTEMS = {"pi_mdp/Pendulum-v0": "pendulum", "pi_mdp/CartpoleSwingup-v0": "cartpole"}
-#: The pole's mass and length in each env: the two axes of the evaluation grid.
-GRID_NAMES = {
-    "pi_mdp/Pendulum-v0": ("m", "l"),
-    "pi_mdp/CartpoleSwingup-v0": ("pole_mass", "pole_length"),
+#: the SB3 class of each algorithm name of :data:`benchmarks.registry.SB3_ALGOS`
+ALGOS: dict[str, type[BaseAlgorithm]] = {
+    a: getattr(stable_baselines3, a.upper()) for a in SB3_ALGOS
 }
-GRID_MULTIPLIERS = (0.5, 1.5)
+VARIANTS = SB3_VARIANTS
 _ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
 _POLICY_KWARGS = ("net_arch", "log_std_init", "activation_fn", "ortho_init", "n_critics")
 _META_KEYS = ("n_timesteps", "policy", "n_envs", "noise_type", "noise_std")
@@ -71,10 +69,10 @@ def default_dr_box(env: gym.Env[Any, Any]) -> dict[str, tuple[float, float]]:
     :param env: the (possibly wrapped) contextual env made from a registered id.
     """
     inner = env.unwrapped
-    names = GRID_NAMES.get(inner.spec.id if inner.spec else "")
+    names = POLE_KEYS.get(inner.spec.id if inner.spec else "")
     if names is None:
         raise ValueError(f"no default context box for {inner}; pass dr_box explicitly")
-    lo, hi = GRID_MULTIPLIERS
+    lo, hi = GRID_BOX
     nominal: dict[str, float] = getattr(inner, "nominal_context")  # noqa: B009
     return {n: (lo * nominal[n], hi * nominal[n]) for n in names}
 
@@ -175,9 +173,9 @@ _Loader.add_implicit_resolver(
 
 def load_config(algo: str, env_id: str) -> dict[str, Any]:
     """Read ``configs/{algo}_{system}.yaml`` for an env id (system: pendulum or cartpole)."""
-    path = CONFIGS / f"{algo}_{SYSTEMS.get(env_id, env_id)}.yaml"
+    path = CONFIG_DIR / f"{algo}_{SYSTEM_OF_ENV.get(env_id, env_id)}.yaml"
     if not path.exists():
-        raise FileNotFoundError(f"no config {path.name} in {CONFIGS}")
+        raise FileNotFoundError(f"no config {path.name} in {CONFIG_DIR}")
     return dict(yaml.load(path.read_text(), Loader=_Loader))
 
 

@@ -7,7 +7,7 @@ Commands (rl-zoo's shape)::
     pi-bench report runs/
     pi-bench oracle --env pendulum --out runs/paper   # PILCO trained at each of 5 x 5 contexts
     pi-bench reproduce --quick            # a few minutes: Π-PILCO vs PILCO on the pendulum
-    pi-bench reproduce --workers 2        # the full study of DESIGN §5 (hours)
+    pi-bench reproduce --workers 2        # the full study of docs/benchmarks.md (hours)
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
-"""Context grids of the protocol (DESIGN §5): c = a ⊙ c₀ with multipliers of the pole's mass
-and length, on a 2-D grid and 1-D sweeps."""
+"""Context grids of the protocol (docs/benchmarks.md, "Protocol"): c = a ⊙ c₀ with
+multipliers of the pole's mass and length, on a 2-D grid and 1-D sweeps."""
 
 from __future__ import annotations
 
@@ -7,15 +7,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from benchmarks.registry import POLE_KEYS
 from benchmarks.simulators import SIMULATORS
 
-__all__ = ["GRIDS", "POLE_KEYS", "Grid", "make_grid"]
+__all__ = ["GRIDS", "GRID_BOX", "POLE_KEYS", "Grid", "make_grid"]
 
-#: (mass, length) context names of the pole, per env
-POLE_KEYS: dict[str, tuple[str, str]] = {
-    "pi_mdp/Pendulum-v0": ("m", "l"),
-    "pi_mdp/CartpoleSwingup-v0": ("pole_mass", "pole_length"),
-}
+#: the multipliers' range of every grid (and of the ``dr`` baseline's context box)
+GRID_BOX = (0.5, 1.5)
 
 
 @dataclass(frozen=True)
@@ -45,7 +43,11 @@ GRIDS: dict[str, tuple[int, tuple[str, ...]]] = {
 
 
 def make_grid(
-    env_id: str, name: str, low: float = 0.5, high: float = 1.5, points: int | None = None
+    env_id: str,
+    name: str,
+    low: float = GRID_BOX[0],
+    high: float = GRID_BOX[1],
+    points: int | None = None,
 ) -> Grid:
     """Contexts of one grid for one env.
 

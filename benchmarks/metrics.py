@@ -1,4 +1,5 @@
-"""Generalisation metrics of DESIGN §5: gap, controllable area S(τ), bootstrap intervals."""
+"""Generalisation metrics of the protocol (docs/benchmarks.md): gap, controllable area
+S(τ), bootstrap intervals."""
 
 from __future__ import annotations
 
@@ -53,6 +54,13 @@ def bootstrap_ci(
     seed: int = 0,
 ) -> tuple[float, float, float]:
     """Mean over training seeds and its percentile-bootstrap confidence interval.
+
+    Not ``scipy.stats.bootstrap(method="percentile")``, although that draws the very same
+    resamples from the same Generator (``rng.integers(0, n, (n_resamples, n))``): it takes
+    the upper percentile at ``100 * (1 - alpha)``, whose rounding moves some bounds by one
+    unit in the last place (0.515325561042142 becomes 0.5153255610421419), so the committed
+    ``metrics.json`` would change; scipy also refuses a single value, which the report
+    passes for one-seed rows. ``tests/test_metrics.py`` checks both agree to 1e-12.
 
     :param values: one value per training seed.
     :param confidence: coverage of the interval.

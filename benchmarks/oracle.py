@@ -111,7 +111,8 @@ def run_oracle(
     :param time_scaled: stretch horizon and episodes by √(length multiplier).
     :return: the ``train.json`` records, in grid order.
     """
-    from benchmarks.sweep import cell_lock, refuse_other_config
+    from benchmarks.locks import cell_lock
+    from benchmarks.study import refuse_other_config
     from benchmarks.train import train_pilco
 
     base = algo_config("pilco", system, override)

@@ -11,7 +11,12 @@ import yaml
 __all__ = [
     "ALGOS",
     "CONFIG_DIR",
+    "ENV_DT",
+    "POLE_KEYS",
+    "SB3_ALGOS",
+    "SB3_VARIANTS",
     "SYSTEMS",
+    "SYSTEM_OF_ENV",
     "VARIANTS",
     "ConfigError",
     "algo_config",
@@ -21,14 +26,24 @@ __all__ = [
 ]
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+# The one registry of the benchmark's names: every other module reads these.
+#: system name -> registered env id
 SYSTEMS = {"pendulum": "pi_mdp/Pendulum-v0", "cartpole": "pi_mdp/CartpoleSwingup-v0"}
-ALGOS = ("pilco", "sac", "td3", "ppo")
-VARIANTS = {
-    "pilco": ("natural", "pi"),
-    "sac": ("natural", "pi", "dr"),
-    "td3": ("natural", "pi", "dr"),
-    "ppo": ("natural", "pi", "dr"),
+#: env id -> system name
+SYSTEM_OF_ENV = {env_id: name for name, env_id in SYSTEMS.items()}
+#: the pole's (mass, length) context names per env: the two axes of the evaluation grid
+POLE_KEYS: dict[str, tuple[str, str]] = {
+    "pi_mdp/Pendulum-v0": ("m", "l"),
+    "pi_mdp/CartpoleSwingup-v0": ("pole_mass", "pole_length"),
 }
+#: control step of each env (s), for interaction times
+ENV_DT = {"pi_mdp/Pendulum-v0": 0.05, "pi_mdp/CartpoleSwingup-v0": 0.05}
+#: the Stable-Baselines3 algorithms (class ``stable_baselines3.<NAME>``)
+SB3_ALGOS = ("sac", "td3", "ppo")
+ALGOS = ("pilco", *SB3_ALGOS)
+#: SB3 variants: ``dr`` is the natural env with the context randomised at every reset
+SB3_VARIANTS = ("natural", "pi", "dr")
+VARIANTS = {"pilco": ("natural", "pi"), **{algo: SB3_VARIANTS for algo in SB3_ALGOS}}
 PILCO_SECTIONS = {"env", "model", "train", "eval"}
 STUDY_KEYS = {"systems", "algos", "eval", "overrides"}
 STUDY_EVAL_KEYS = {"n_episodes", "seed", "steps", "grids"}

@@ -11,7 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks._io import exclusive_lock, write_json_atomic, write_text_atomic
+from benchmarks._io import write_json_atomic, write_text_atomic
+from benchmarks.locks import exclusive_lock
 from benchmarks.metrics import bootstrap_ci, controllable_area, controllable_area_curve
 from benchmarks.registry import SYSTEMS as SYSTEM_NAMES
 from benchmarks.registry import ConfigError

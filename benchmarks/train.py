@@ -8,10 +8,9 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks._io import command_line, machine, write_json_atomic
+from benchmarks.registry import ENV_DT
 
-__all__ = ["ENV_DT", "train_pilco"]
-
-ENV_DT = {"pi_mdp/Pendulum-v0": 0.05, "pi_mdp/CartpoleSwingup-v0": 0.05}
+__all__ = ["ENV_DT", "train_pilco"]  # ENV_DT lives in the registry; kept here for importers
 
 
 def train_pilco(
@@ -26,9 +25,10 @@ def train_pilco(
 ) -> dict[str, Any]:
     """Train PILCO (``variant="natural"``) or Π-PILCO (``"pi"``) episode by episode.
 
-    After each learned episode the strict success rate (DESIGN §5) is measured at the nominal
-    context (or ``context``) on ``cfg["eval"]`` episodes; training stops once it reaches
-    ``cfg["train"]["success_target"]`` or after ``cfg["train"]["max_episodes"]``.
+    After each learned episode the strict success rate (docs/benchmarks.md, "Protocol") is
+    measured at the nominal context (or ``context``) on ``cfg["eval"]`` episodes; training
+    stops once it reaches ``cfg["train"]["success_target"]`` or after
+    ``cfg["train"]["max_episodes"]``.
     Writes ``folder/model.zip`` and ``folder/train.json`` (atomically); if ``train.json``
     exists the run is not repeated and its record is returned.
 

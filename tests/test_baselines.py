@@ -7,11 +7,10 @@ import numpy as np
 import pytest
 import torch
 from stable_baselines3.common.env_checker import check_env
-from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.monitor import Monitor, load_results
 
 from benchmarks.baselines import (
     ALGOS,
-    SYSTEMS,
     ContextRandomization,
     load_config,
     load_sb3,
@@ -19,6 +18,7 @@ from benchmarks.baselines import (
     parse_config,
     train_sb3,
 )
+from benchmarks.registry import SYSTEMS
 from pi_mdp import PiMDPWrapper
 
 PENDULUM, CARTPOLE = "pi_mdp/Pendulum-v0", "pi_mdp/CartpoleSwingup-v0"
@@ -101,7 +101,7 @@ def test_context_randomization_validation():
 
 
 @pytest.mark.parametrize("algo", sorted(ALGOS))
-@pytest.mark.parametrize("system", sorted(set(SYSTEMS.values())))
+@pytest.mark.parametrize("system", sorted(SYSTEMS))
 def test_shipped_configs_parse(algo, system):
     n_timesteps, policy, n_envs, kwargs = parse_config(algo, load_config(algo, system))
     assert n_timesteps >= 10_000 and policy == "MlpPolicy" and n_envs >= 1
@@ -177,7 +177,12 @@ def test_train_and_load(tmp_path, algo, env_id, variant):
     assert record["n_timesteps"] == n and record["timesteps_done"] >= n
     if algo == "ppo":
         assert record["timesteps_done"] == 512
-    assert record["wall_seconds"] > 0 and 0 <= record["final_mean_return"] <= 200
+    # each env finishes exactly one 200-step episode: the record's mean return is the mean of
+    # the Monitor files' episodes (SB3's ep_info_buffer holds the same rounded rewards)
+    episodes = load_results(str(folder))
+    assert record["n_episodes"] == len(episodes) == n_envs
+    assert record["final_mean_return"] == pytest.approx(episodes["r"].mean(), rel=1e-12)
+    assert record["final_mean_return_episodes"] == n_envs and record["wall_seconds"] > 0
     assert record["machine"]["torch_threads"] == 1 and record["command"]
     assert not list(folder.glob(".*"))  # no temporary files left behind
     loaded = load_sb3(algo, folder)

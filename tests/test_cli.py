@@ -11,6 +11,7 @@ import time
 import pytest
 import yaml
 
+from benchmarks import executors
 from benchmarks import sweep as sweep_module
 from benchmarks.cli import main
 from benchmarks.registry import ConfigError, study_config
@@ -98,13 +99,13 @@ def test_resume_does_no_finished_cell_twice(tmp_path, monkeypatch):
             raise KeyboardInterrupt  # the sweep is killed during its second cell
         return real_run(cell, study, root_str)
 
-    monkeypatch.setattr(sweep_module, "run_cell", flaky)
+    monkeypatch.setattr(executors, "run_cell", flaky)
     with pytest.raises(KeyboardInterrupt):
         run_sweep(cells, study, root, workers=1)
     first = root / "cells" / cells[0].key
     stamp = (first / "train.json").stat().st_mtime_ns
     calls.clear()
-    monkeypatch.setattr(sweep_module, "run_cell", real_run)
+    monkeypatch.setattr(executors, "run_cell", real_run)
     done = run_sweep(cells, study, root, workers=1)
     assert done == [cells[1].key]  # only the unfinished cell
     assert (first / "train.json").stat().st_mtime_ns == stamp

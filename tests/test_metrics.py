@@ -34,9 +34,29 @@ def test_controllable_area_by_hand():
 def test_bootstrap_ci():
     mean, low, high = bootstrap_ci([1.0, 1.0, 1.0])
     assert mean == low == high == 1.0
-    mean, low, high = bootstrap_ci([0.0, 1.0, 2.0, 3.0, 4.0], seed=1)
-    assert mean == 2.0 and 0.0 <= low < 2.0 < high <= 4.0
     assert bootstrap_ci([3.0]) == (3.0, 3.0, 3.0)
+    # two seeds: a resample mean is 0, 1/2 or 1 with probabilities 1/4, 1/2, 1/4, so both
+    # tails (2.5 % each) lie on the extremes: the interval is [min, max]
+    assert bootstrap_ci([0.0, 1.0]) == (0.5, 0.0, 1.0)
+    # three seeds {0, 0, 3}: the mean is 0 with probability (2/3)^3 = 8/27 > 2.5 % and 3
+    # with probability 1/27 = 3.7 % > 2.5 %: the interval is [0, 3] again
+    assert bootstrap_ci([0.0, 0.0, 3.0]) == (1.0, 0.0, 3.0)
+
+
+def test_bootstrap_ci_is_scipys_percentile_bootstrap():
+    stats = pytest.importorskip("scipy.stats")
+    x = np.array([0.1, 0.7, 0.4, 0.95, 0.3])
+    for seed in (0, 1):
+        _, low, high = bootstrap_ci(x, seed=seed)
+        ref = stats.bootstrap(
+            (x,),
+            np.mean,
+            confidence_level=0.95,
+            n_resamples=10_000,
+            method="percentile",
+            rng=np.random.default_rng(seed),
+        ).confidence_interval
+        np.testing.assert_allclose([low, high], [ref.low, ref.high], rtol=1e-12)
 
 
 def test_batched_evaluation_matches_the_env_step_by_step():

@@ -1,0 +1,148 @@
+"""One cell's work: train it (if needed), load its policy, evaluate it on the study's grids."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from collections.abc import Callable
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from benchmarks._io import write_json_atomic
+from benchmarks.cells import Cell, cell_config
+from benchmarks.locks import cell_lock
+from benchmarks.registry import ConfigError
+from benchmarks.study import refuse_other_config
+
+__all__ = ["evaluate_cell", "load_cell_policy", "run_cell"]
+
+
+def load_cell_policy(cell: Cell, folder: Path) -> tuple[Callable[..., Any], Any, int]:
+    """Batched policy, its Π transform (or None) and control interval, from a trained cell.
+
+    :param cell: the cell (its algorithm, env and variant).
+    :param folder: the cell folder holding ``model.zip``.
+    :raises ConfigError: if there is no model or it is not the cell's.
+    """
+    import gymnasium as gym
+
+    import pi_mdp
+    from benchmarks.evaluation import policy_fn_of
+    from pi_mdp import PiTransform
+
+    transform = None
+    env = gym.make(cell.env_id)
+    if cell.variant == "pi":
+        transform = PiTransform(env.unwrapped.metadata["units"])
+        env = pi_mdp.PiMDPWrapper(env)
+    path = folder / "model.zip"
+    # the model must be the cell's: a natural model in a Π cell would be evaluated as a Π
+    # policy without a word, so it is checked against the variant's env (units and spaces)
+    try:
+        if cell.algo == "pilco":
+            from pi_pilco import PiPILCO
+
+            model = PiPILCO.load(path, env=env)
+            return policy_fn_of(model), transform, model.action_repeat
+        from benchmarks.baselines import load_sb3
+
+        sb3 = load_sb3(cell.algo, folder)
+        for kind in ("observation_space", "action_space"):
+            if getattr(sb3, kind) != getattr(env, kind):
+                raise ValueError(
+                    f"its {kind} {getattr(sb3, kind)} is not the env's {getattr(env, kind)}"
+                )
+    except FileNotFoundError:
+        raise ConfigError(f"{folder} holds no model.zip") from None
+    except Exception as err:  # SB3 and PiPILCO loaders fail in many ways on a foreign file
+        raise ConfigError(
+            f"{path} is not a {cell.algo} model for {cell.env_id} ({cell.variant} variant): "
+            f"{type(err).__name__}: {err}"
+        ) from err
+    return policy_fn_of(sb3), transform, 1
+
+
+def evaluate_cell(cell: Cell, folder: Path, study: dict[str, Any]) -> dict[str, Any]:
+    """Evaluate a trained cell on every grid of the study (skipping grids already done)."""
+    import numpy as np
+
+    from benchmarks.evaluation import evaluate
+    from benchmarks.grids import make_grid
+
+    ev = study["eval"]
+    done: dict[str, Any] = {}
+    policy = None
+    for grid_name in ev["grids"]:
+        path = folder / f"eval_{grid_name}.json"
+        if path.exists():
+            record = json.loads(path.read_text())
+            meta = record.get("meta", {})
+            differ = [k for k in ("n_episodes", "seed", "steps") if meta.get(k) != ev[k]]
+            if differ:
+                asked = ", ".join(f"{k}={ev[k]!r}" for k in differ)
+                held = ", ".join(f"{k}={meta.get(k)!r}" for k in differ)
+                raise ConfigError(
+                    f"{path} was evaluated with {held}, not the {asked} asked for; delete it "
+                    "to evaluate again"
+                )
+            done[grid_name] = record
+            continue
+        if policy is None:
+            policy, transform, interval = load_cell_policy(cell, folder)
+        grid = make_grid(cell.env_id, grid_name)
+        res = evaluate(
+            policy,
+            cell.env_id,
+            grid.contexts,
+            n_episodes=ev["n_episodes"],
+            seed=ev["seed"],
+            steps=ev["steps"],
+            control_interval=interval,
+            transform=transform,
+        )
+        record = {
+            "cell": asdict(cell),
+            "grid": grid_name,
+            "shape": list(grid.shape),
+            "mass_multipliers": grid.mass_multipliers.tolist(),
+            "length_multipliers": grid.length_multipliers.tolist(),
+            "meta": res.meta,
+            "rows": res.summary(),
+            "returns": np.round(res.returns, 6).tolist(),
+        }
+        write_json_atomic(path, record)
+        done[grid_name] = record
+    return done
+
+
+def run_cell(cell: Cell, study: dict[str, Any], root: str) -> str:
+    """Train (if needed) and evaluate one cell; returns its key. Safe to call again.
+
+    :raises CellBusyError: if another process is running the cell.
+    """
+    with cell_lock(Path(root), cell.key):
+        return _run_cell(cell, study, root)
+
+
+def _run_cell(cell: Cell, study: dict[str, Any], root: str) -> str:
+    folder = Path(root) / "cells" / cell.key
+    cfg = cell_config(cell, study)
+    record = folder / "train.json"
+    if folder.exists() and not record.exists():
+        # an interrupted training: its logs and any evaluation of an older model would mix
+        # with the new run's, so the cell starts afresh
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    refuse_other_config(record, cfg, f"configs/{cell.algo}_{cell.system}.yaml now gives")
+    prefix = f"[{cell.key}] "
+    if cell.algo == "pilco":
+        from benchmarks.train import train_pilco
+
+        train_pilco(cell.env_id, cell.variant, cell.seed, cfg, folder, prefix, tensorboard=True)
+    elif not (folder / "train.json").exists():
+        from benchmarks.baselines import train_sb3
+
+        train_sb3(cell.algo, cell.env_id, cell.variant, cell.seed, cfg, folder)
+    evaluate_cell(cell, folder, study)
+    return cell.key

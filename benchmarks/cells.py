@@ -1,0 +1,66 @@
+"""The cells of a study (algorithm × system × variant × seed) and each cell's config."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from benchmarks.registry import SYSTEMS, ConfigError, algo_config
+
+__all__ = ["Cell", "cell_config", "cell_done", "cells_of"]
+
+
+@dataclass(frozen=True, order=True)
+class Cell:
+    """One training run of the study and its evaluations."""
+
+    system: str
+    algo: str
+    variant: str
+    seed: int
+
+    @property
+    def key(self) -> str:
+        return f"{self.system}-{self.algo}-{self.variant}-seed{self.seed}"
+
+    @property
+    def env_id(self) -> str:
+        return SYSTEMS[self.system]
+
+
+def cells_of(study: dict[str, Any], only: dict[str, str] | None = None) -> list[Cell]:
+    """All cells of a study config, in a deterministic order (seed-major, so that an
+    interrupted study has whole seeds of every algorithm).
+
+    :param study: the study config.
+    :param only: keep the cells whose fields equal these (``{"algo": "pilco"}``).
+    """
+    cells = []
+    for system in study["systems"]:
+        for algo, spec in study["algos"].items():
+            for seed in spec["seeds"]:
+                for variant in spec["variants"]:
+                    cells.append(Cell(system, algo, variant, int(seed)))
+    for key, value in (only or {}).items():
+        if key not in ("system", "algo", "variant", "seed"):
+            raise ConfigError(f"--only takes system, algo, variant or seed; got {key!r}")
+        cells = [c for c in cells if str(getattr(c, key)) == value]
+    return sorted(cells, key=lambda c: (c.seed, c.system, c.algo, c.variant))
+
+
+def cell_config(cell: Cell, study: dict[str, Any]) -> dict[str, Any]:
+    """The algorithm config of a cell with the study's overrides."""
+    override = (study.get("overrides") or {}).get(cell.algo, {}).get(cell.system, {})
+    cfg = algo_config(cell.algo, cell.system, override)
+    if cell.algo == "pilco":
+        # the nominal success check during PILCO training uses the study's evaluation seed
+        cfg["eval"] = {**cfg["eval"], "seed": study["eval"]["seed"]}
+    return cfg
+
+
+def cell_done(cell: Cell, study: dict[str, Any], root: Path) -> bool:
+    """Whether a cell is trained and evaluated on every grid of the study."""
+    folder = root / "cells" / cell.key
+    names = ["train.json"] + [f"eval_{g}.json" for g in study["eval"]["grids"]]
+    return all((folder / n).exists() for n in names)
