@@ -1,13 +1,10 @@
-# PILCO / Π-PILCO on the contextual cart-pole swing-up: control every 0.1 s, 4 s episodes,
-# a 6 s prediction horizon (longer than the episode, so that a policy that swings the pole
-# through upright without catching it is penalised). The pole angle θ is kept in the model
-# state and augmented with (sin θ, cos θ) by exact trigonometric moment matching (MATLAB
-# PILCO's gTrig): with the raw (cos θ, sin θ) observations the GP is accurate but the
-# policy converges to swinging through upright. Settings chosen on seeds 0-2 (natural) and
-# 0-1 (Π) in tuning runs. 2.5 s episodes (the original PILCO cart-pole's) were tried too:
-# natural seed 1 solved in 17.5 s instead of 24 s, but natural seed 0 and Π seed 0 did not
-# solve within 30 s (they did in 28 s and 20 s with 4 s episodes): the policy catches the
-# pole but, never having held it past 2.5 s, lets it fall. benchmarks/results/tuning/.
+# PILCO / Π-PILCO on the contextual cart-pole swing-up: control every 0.1 s (action_repeat 2
+# on the 0.05 s env), 4 s episodes (episode_steps 80), a 6 s prediction horizon (horizon 60
+# model steps, longer than the episode, so that a policy that swings the pole through upright
+# without catching it is penalised), 50 RBF basis functions. The pole angle θ is kept in the
+# model state and augmented with (sin θ, cos θ) by exact trigonometric moment matching (MATLAB
+# PILCO's gTrig) instead of modelling the (cos θ, sin θ) observations. The evaluation runs
+# 10 s. What else was tried and what it gave: docs/notes.md.
 env: pi_mdp/CartpoleSwingup-v0
 model:
   horizon: 60
@@ -16,7 +13,7 @@ model:
   n_random_episodes: 1
   policy_iterations: 150
   gp_iterations: 100
-  policy_restarts: 1        # one fresh random policy per episode too (natural seed 0 needs it)
+  policy_restarts: 1        # also optimise one fresh random policy per episode, keep the better
   angle_observations: [[1, 2]]   # (cos θ, sin θ) at observation indices 1 and 2
   policy_kwargs: {n_basis: 50}
 train:

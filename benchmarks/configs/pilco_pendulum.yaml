@@ -1,8 +1,7 @@
 # PILCO / Π-PILCO on the contextual pendulum (MATLAB PILCO's setting: control every 0.1 s,
 # 4 s horizon, one random episode). The evaluation runs 10 s: longer than the horizon.
-# policy_restarts: without it 5 of 10 seeds (natural 0, 2, 3; Π 3, 4) stayed in a local
-# optimum for all 40 s (e.g. swing up, hold to the end of the 4 s horizon, fall); with it
-# those 5 seeds solve in 12-24 s (session 2 tuning runs, same seeds).
+# policy_restarts leaves local optima such as "swing up, hold to the end of the 4 s horizon,
+# fall". What else was tried and what it gave: docs/notes.md.
 env: pi_mdp/Pendulum-v0
 model:
   horizon: 40

@@ -1,9 +1,7 @@
-# PPO on the contextual cart-pole swing-up: on-policy, so 10x the off-policy budget (rl-zoo gives
-# 5x on the pendulum; PPO is ~50x cheaper per step here). 4 envs x 1024 steps per rollout,
-# gamma 0.99 (a 5 s horizon; on our pendulum gamma 0.9 failed where 0.98 worked),
-# gSDE exploration (SB3's default initial log-std 0) as in rl-zoo's pendulum setting, SB3's
-# lr 3e-4 and a [256, 256] net as for SAC. Time: ~2600 steps/s (8192-step timing run) -> ~7 min
-# per seed and variant.
+# PPO on the contextual cart-pole swing-up: on-policy, so 10x the off-policy budget (1M steps).
+# 4 envs x 1024 steps per rollout, gamma 0.99 (a 5 s horizon), gSDE exploration (SB3's
+# default initial log-std 0) as in rl-zoo's pendulum setting, SB3's lr 3e-4 and a [256, 256]
+# net as for SAC. 6-7 min per run in the study (docs/benchmarks.md).
 n_envs: 4
 n_timesteps: 1000000
 policy: MlpPolicy

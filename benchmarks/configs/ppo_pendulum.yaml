@@ -1,9 +1,8 @@
 # PPO on the contextual pendulum: rl-zoo's tuned Pendulum-v1 setting (4 envs x 1024 steps per
 # rollout, gSDE) except gamma 0.98 instead of 0.9. Our reward is exp(-4 (1 - cos θ)) from a
 # hanging start: ~0 until the pole is above horizontal, so the 10-step (0.5 s) horizon of
-# gamma 0.9 cannot see a 2-3 s swing-up (rl-zoo's dense cost guides it step by step). Checked,
-# seed 0, 100k steps: gamma 0.9 -> 29.7 ± 59 mean return over 20 deterministic episodes
-# (mostly fails); gamma 0.98 -> 152.8 ± 2.9 (every episode swings up and holds), ~50 s CPU.
+# gamma 0.9 cannot see a 2-3 s swing-up (rl-zoo's dense cost guides it step by step).
+# The check behind gamma 0.98: docs/notes.md.
 n_envs: 4
 n_timesteps: 100000
 policy: MlpPolicy

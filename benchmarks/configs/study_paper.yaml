@@ -1,4 +1,5 @@
-# The paper study (DESIGN §5): train at the nominal context, evaluate over context grids.
+# The paper study (docs/benchmarks.md, "Protocol"): train at the nominal context, evaluate over
+# context grids.
 systems: [pendulum, cartpole]
 algos:
   pilco: {variants: [natural, pi], seeds: [0, 1, 2, 3, 4]}

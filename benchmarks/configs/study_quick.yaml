@@ -1,8 +1,6 @@
-# A few-minute version of the study: Π-PILCO vs PILCO on the pendulum, one seed, the paper's
-# PILCO settings, fewer evaluation episodes per context (10 instead of 100).
-# Seed 1: one where both variants solve the training context, so that the figures show what
-# each controller does elsewhere (in the 5-seed study both solve 5/5 within 40 s, see
-# benchmarks/results/paper).
+# A few-minute version of the study: Π-PILCO vs PILCO on the pendulum, one seed (seed 1 of the
+# paper study's five), the paper's PILCO settings, fewer evaluation episodes per context (10
+# instead of 100).
 systems: [pendulum]
 algos:
   pilco: {variants: [natural, pi], seeds: [1]}
