@@ -1,6 +1,6 @@
 """PILCO and Π-PILCO with GPyTorch dynamics on Stable-Baselines3's ``BaseAlgorithm`` API."""
 
-from pi_pilco.gp_model import GPDynamicsModel, GPFitError
+from pi_pilco.gp import GPDynamicsModel, GPFitError
 from pi_pilco.pilco import PiPILCO
 from pi_pilco.policies import LinearPolicy, PILCOPolicy, RBFPolicy
 from pi_pilco.serialization import ModelFileError

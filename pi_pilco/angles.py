@@ -14,29 +14,20 @@ Vocabulary used below, for an observation with ``k`` angle pairs:
 * **augmented state** ``x̃ = [z; sin θ_1..θ_k; cos θ_1..θ_k]`` (``D_z + 2k``), a joint Gaussian
   whose entries can be rearranged (:attr:`AngleLayout.obs_from_aug`) into an observation.
 
-Moment matchers return ``(M, V, C)`` with ``C = S⁻¹ Cov[input, output]``, as in
-:mod:`pi_pilco.moment_matching`.
+This module holds the index bookkeeping and the numpy side (states of real trajectories, the
+initial state distribution); the moments of the augmentation are
+:func:`pi_pilco.moments.sines.trig_augment`, and :func:`pi_pilco.moments.rollout` propagates
+such a state when given an :class:`AngleLayout`.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
-from pi_pilco.moment_matching import CostFn, MomentFn, _unroll, sin_moment_match
-
-__all__ = [
-    "AngleLayout",
-    "angle_propagate_step",
-    "angle_rollout",
-    "initial_state_distribution",
-    "observation_moments",
-    "trig_augment",
-]
+__all__ = ["AngleLayout", "angle_pairs", "initial_state_distribution"]
 
 
 def angle_pairs(pairs: Sequence[Sequence[int]]) -> list[tuple[int, int]]:
@@ -140,125 +131,6 @@ class AngleLayout:
         z = obs[:, list(self.state_from_obs)].copy()
         z[:, list(self.angle_state)] = theta
         return z
-
-
-def trig_augment(
-    m: torch.Tensor, S: torch.Tensor, angle_idx: Sequence[int]
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Joint Gaussian of ``[z; sin θ; cos θ]`` for ``z ~ N(m, S)`` and ``θ = z[angle_idx]``.
-
-    Means and covariances are exact (``gTrig.m``): ``E[sin θ] = e^{-σ²/2} sin μ``,
-    ``Cov[z, sin θ] = Cov[z, θ] e^{-σ²/2} cos μ``, ``Cov[z, cos θ] = -Cov[z, θ] e^{-σ²/2}
-    sin μ``, and the covariances among the sines and cosines by the product formulas
-    (:func:`~pi_pilco.moment_matching.sin_moment_match` at ``(θ, θ + π/2)``, since
-    ``cos θ = sin(θ + π/2)``).
-
-    :param m: state mean ``(D,)``.
-    :param S: state covariance (symmetric) ``(D, D)``.
-    :param angle_idx: the ``k`` state indices holding angles.
-    :return: ``(M, V, C)``: augmented mean ``(D + 2k,)``, covariance ``(D + 2k, D + 2k)`` and
-        ``S⁻¹ Cov[z, x̃] = [I, E diag(c)]`` of shape ``(D, D + 2k)`` (exact; no inverse taken).
-    """
-    D = m.shape[0]
-    idx = torch.as_tensor(list(angle_idx), dtype=torch.long, device=m.device)
-    k = idx.numel()
-    idx2 = torch.cat([idx, idx])
-    shift = torch.cat([m.new_zeros(k), m.new_full((k,), 0.5 * math.pi)])
-    m_in = m.index_select(0, idx2) + shift
-    S_in = S.index_select(0, idx2).index_select(1, idx2)
-    Mt, Vt, Ct = sin_moment_match(m.new_ones(2 * k), m_in, S_in)
-    c = torch.diagonal(Ct)  # (2k,): e^{-σ²/2} cos μ for the sines, -e^{-σ²/2} sin μ for cosines
-    cross = S.index_select(1, idx2) * c  # Cov[z, trig], (D, 2k)
-    M = torch.cat([m, Mt])
-    V = torch.cat([torch.cat([S, cross], 1), torch.cat([cross.T, Vt], 1)], 0)
-    hot = torch.zeros(D, 2 * k, dtype=m.dtype, device=m.device)
-    hot[idx2, torch.arange(2 * k, device=m.device)] = 1.0
-    eye = torch.eye(D, dtype=m.dtype, device=m.device)
-    C = torch.cat([eye, hot * c], 1)
-    return M, V, C
-
-
-def observation_moments(
-    m: torch.Tensor, S: torch.Tensor, layout: AngleLayout
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Gaussian of the observation ``o(z)`` for a state ``z ~ N(m, S)`` (via :func:`trig_augment`).
-
-    :return: ``(M_o, V_o, C)`` with ``C = S⁻¹ Cov[z, o]`` of shape ``(D_z, D_o)``.
-    """
-    Ma, Va, Ca = trig_augment(m, S, layout.angle_state)
-    sel = torch.as_tensor(layout.obs_from_aug, dtype=torch.long, device=m.device)
-    return (
-        Ma.index_select(0, sel),
-        Va.index_select(0, sel).index_select(1, sel),
-        Ca.index_select(1, sel),
-    )
-
-
-def angle_propagate_step(
-    m: torch.Tensor,
-    S: torch.Tensor,
-    layout: AngleLayout,
-    policy: MomentFn,
-    dynamics: MomentFn,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """One moment-matched closed-loop step on the angle state (``propagate.m`` with ``gTrig``).
-
-    The state is augmented with the sines and cosines of its angles; the policy acts on the
-    observation-shaped part ``o``; the GP sees ``[o; u]`` and predicts ``Δz``. Cross-covariances
-    are chained as in ``conCat.m``: ``Cov[x̃, u] = Cov[x̃, o] C_ou`` and ``Cov[z, Δ] = Cov[z, [o;
-    u]] C_Δ``.
-
-    :param m: state mean ``(D_z,)``.
-    :param S: state covariance (symmetric) ``(D_z, D_z)``.
-    :param layout: where the angles are.
-    :param policy: ``(m_o, S_o) -> (M_u, S_u, S_o⁻¹ Cov[o, u])``.
-    :param dynamics: moment matcher on ``[o; u]`` predicting ``Δz`` (``D_z`` outputs).
-    :return: next-state mean ``(D_z,)`` and covariance ``(D_z, D_z)``.
-    """
-    Dz = m.shape[0]
-    Ma, Va, _ = trig_augment(m, S, layout.angle_state)
-    sel = torch.as_tensor(layout.obs_from_aug, dtype=torch.long, device=m.device)
-    V_ao = Va.index_select(1, sel)  # Cov[x̃, o], (D_a, D_o)
-    m_o = Ma.index_select(0, sel)
-    S_o = V_ao.index_select(0, sel)
-    M_u, S_u, C_ou = policy(m_o, S_o)
-    V_au = V_ao @ C_ou  # Cov[x̃, u], (D_a, F)
-    S_ou = V_au.index_select(0, sel)
-    m_j = torch.cat([m_o, M_u])
-    S_j = torch.cat([torch.cat([S_o, S_ou], 1), torch.cat([S_ou.T, S_u], 1)], 0)
-    M_d, S_d, C_d = dynamics(m_j, S_j)
-    cov_zj = torch.cat([V_ao[:Dz], V_au[:Dz]], 1)  # Cov[z, [o; u]]
-    cov_z_delta = cov_zj @ C_d
-    S_next = (S + S_d) + (cov_z_delta + cov_z_delta.T)
-    return m + M_d, S_next
-
-
-def angle_rollout(
-    m0: torch.Tensor,
-    S0: torch.Tensor,
-    layout: AngleLayout,
-    policy: MomentFn,
-    dynamics: MomentFn,
-    horizon: int,
-    cost: CostFn | None = None,
-    checkpoint: bool = False,
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-    """Moment-matched rollout on the angle state, see :func:`angle_propagate_step`.
-
-    :param cost: ``(m_o, S_o) -> E[c]`` on the *observation* Gaussian (the exact moments of
-        ``o(z)``, as MATLAB's loss functions augment with ``gTrig``), after each step.
-    :param checkpoint: recompute each step in the backward pass.
-    :return: ``(means (H+1, D_z), covs (H+1, D_z, D_z), costs (H,) or None)``.
-    """
-
-    def step(m: torch.Tensor, S: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        m1, S1 = angle_propagate_step(m, S, layout, policy, dynamics)
-        if cost is None:
-            return m1, S1
-        m_o, S_o, _ = observation_moments(m1, S1, layout)
-        return m1, S1, cost(m_o, S_o)
-
-    return _unroll(step, m0, S0, horizon, cost is not None, checkpoint)
 
 
 def initial_state_distribution(

@@ -13,7 +13,7 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 
 from pi_mdp import PiMDPWrapper, PiTransform
-from pi_pilco.moment_matching import saturating_cost
+from pi_pilco.moments.cost import saturating_cost
 
 __all__ = [
     "EnvCost",

@@ -23,7 +23,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import VecEnv
 
-from pi_pilco.angles import AngleLayout, angle_pairs, angle_rollout, initial_state_distribution
+from pi_pilco.angles import AngleLayout, angle_pairs, initial_state_distribution
 from pi_pilco.common import (
     EnvCost,
     check_settings,
@@ -32,9 +32,9 @@ from pi_pilco.common import (
     pi_units_of,
     units_mismatch,
 )
-from pi_pilco.gp_model import GPDynamicsModel, MomentParams
-from pi_pilco.logging import log_iteration
-from pi_pilco.moment_matching import GPMomentParams, gp_moment_match, rollout
+from pi_pilco.diagnostics import log_iteration
+from pi_pilco.gp import GPDynamicsModel
+from pi_pilco.moments import gp_moment_match, rollout
 from pi_pilco.optimisation import minimise_lbfgs
 from pi_pilco.policies import LinearPolicy, PILCOPolicy, RBFPolicy
 from pi_pilco.rollouts import Actor, random_actor, run_episode, sample_resets
@@ -364,12 +364,6 @@ class PiPILCO(BaseAlgorithm):
 
     # ------------------------------------------------------------------ model and policy
 
-    def _dynamics_moments(self, params: MomentParams) -> Callable[..., Any]:
-        gp = GPMomentParams(
-            params.X, params.beta, params.iK, params.lengthscales, params.signal_variance
-        )
-        return lambda m, S: gp_moment_match(gp, m, S)
-
     def predict_trajectory(
         self, horizon: int | None = None, exploration: bool = False
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -385,23 +379,20 @@ class PiPILCO(BaseAlgorithm):
         """
         if self.init_mean is None or self.init_cov is None or self.cost is None:
             raise RuntimeError("call learn() first: the model has no data or no env")
-        dynamics = self._dynamics_moments(self.dynamics.moment_params())
+        dynamics = partial(gp_moment_match, self.dynamics.moment_params())
         cost: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] = self.cost.expected_cost
         if exploration and self.cost_exploration != 0.0:
             cost = partial(self.cost.exploring_cost, b=self.cost_exploration)
-        # policy, dynamics, horizon, cost, checkpoint: the same for both state layouts
-        args = (
+        means, covs, costs = rollout(
+            self.init_mean,
+            self.init_cov,
             self.policy.moment_match,
             dynamics,
             horizon or self.horizon,
             cost,
             self.checkpoint,
+            self.angle_layout,
         )
-        if self.angle_layout is not None:
-            out = angle_rollout(self.init_mean, self.init_cov, self.angle_layout, *args)
-        else:
-            out = rollout(self.init_mean, self.init_cov, *args)
-        means, covs, costs = out
         assert costs is not None
         return means, covs, costs
 

@@ -16,7 +16,8 @@ from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 from torch import nn
 
-from pi_pilco.moment_matching import GPMomentParams, gp_moment_match, sin_moment_match
+from pi_pilco.moments.gp0 import GPMomentParams, gp_moment_match
+from pi_pilco.moments.policy import squashed_moments
 
 __all__ = ["LinearPolicy", "PILCOPolicy", "RBFPolicy"]
 
@@ -70,11 +71,10 @@ class PILCOPolicy(BasePolicy):
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Moments ``(M_u, S_u, S⁻¹Cov[x, u])`` of the squashed action for ``x ~ N(m, S)``.
 
-        The cross term is chained as in PILCO's ``conCat``: ``C_xu = C_xũ @ C_ũu``.
+        The cross term is chained as in PILCO's ``conCat``: ``C_xu = C_xũ @ C_ũu``
+        (:func:`~pi_pilco.moments.policy.squashed_moments`).
         """
-        Mt, St, Ct = self.pre_squash_moments(m, S)
-        Mu, Su, Cs = sin_moment_match(self.action_half, Mt, St)
-        return self.action_mid + Mu, Su, Ct @ Cs
+        return squashed_moments(self.pre_squash_moments, self.action_half, m, S, self.action_mid)
 
 
 class RBFPolicy(PILCOPolicy):

@@ -7,15 +7,16 @@ import pytest
 import torch
 from gymnasium import spaces
 
-from pi_pilco.angles import (
-    AngleLayout,
-    angle_propagate_step,
-    angle_rollout,
-    initial_state_distribution,
+from pi_pilco.angles import AngleLayout, initial_state_distribution
+from pi_pilco.moments import (
+    GPMomentParams,
+    gp_moment_match,
     observation_moments,
+    propagate_step,
+    rollout,
+    saturating_cost,
     trig_augment,
 )
-from pi_pilco.moment_matching import GPMomentParams, gp_moment_match
 from pi_pilco.policies import RBFPolicy
 
 DT = torch.float64
@@ -152,8 +153,8 @@ def test_angle_propagation_step_matches_monte_carlo_at_small_covariance():
     m = torch.tensor([0.1, 2.8, -0.3, 1.5], dtype=DT)
     _, S, g = _gaussian(4, 1e-3, seed=3)
     with torch.no_grad():
-        m1, S1 = angle_propagate_step(
-            m, S, CARTPOLE, policy.moment_match, lambda a, b: gp_moment_match(params, a, b)
+        m1, S1 = propagate_step(
+            m, S, policy.moment_match, lambda a, b: gp_moment_match(params, a, b), CARTPOLE
         )
         z = _samples(m, S, N_MC, g)
         o = torch.cat([z[:, :1], torch.cos(z[:, 1:2]), torch.sin(z[:, 1:2]), z[:, 2:]], 1)
@@ -171,22 +172,21 @@ def test_angle_rollout_runs_and_differentiates():
     m0 = torch.tensor([0.0, math.pi, 0.0, 0.0], dtype=DT)
     S0 = 0.01 * torch.eye(4, dtype=DT)
     target = torch.tensor([0.0, 1.0, 0.0, 0.0, 0.0], dtype=DT)
-    from pi_pilco.moment_matching import saturating_cost
 
     def cost(m, S):
         return saturating_cost(m, S, target, torch.eye(5, dtype=DT))
 
     def run(ckpt):
         policy.zero_grad()
-        means, covs, costs = angle_rollout(
+        means, covs, costs = rollout(
             m0,
             S0,
-            CARTPOLE,
             policy.moment_match,
             lambda a, b: gp_moment_match(params, a, b),
             6,
             cost=cost,
             checkpoint=ckpt,
+            layout=CARTPOLE,
         )
         costs.sum().backward()
         return means, covs, costs, policy.weights.grad.clone()

@@ -1,4 +1,4 @@
-"""Tests for :mod:`pi_pilco.gp_model`."""
+"""Tests for :mod:`pi_pilco.gp`."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import time
 import pytest
 import torch
 
-from pi_pilco.gp_model import GPDynamicsModel, GPFitError
+from pi_pilco.gp import GPDynamicsModel, GPFitError
 
 torch.set_num_threads(1)
 DT = torch.float64
@@ -143,7 +143,7 @@ def test_fit_restarts_from_its_best_iterate_after_a_failed_evaluation(monkeypatc
 
     monkeypatch.setattr(GPDynamicsModel, "_loss", overshooting_loss)
     faulty = GPDynamicsModel(2, 2)
-    with caplog.at_level("INFO", logger="pi_pilco.gp_model"):
+    with caplog.at_level("INFO", logger="pi_pilco.gp"):
         report = faulty.fit(x, y, iterations=50)
     assert "restarted from its best iterate" in caplog.text
     assert len(faulty.training_losses) > 10  # it went on after the failure

@@ -16,17 +16,18 @@ from pathlib import Path
 import pytest
 import torch
 
-import pi_pilco.moment_matching as mm
-from pi_pilco import _gp_kernels
-from pi_pilco.moment_matching import (
+from pi_pilco.moments import (
     GPMomentParams,
+    gp0_plan,
     gp_moment_match,
     propagate_step,
     rollout,
     saturating_cost,
     sin_moment_match,
-    squashed_policy_moments,
+    squashed_moments,
 )
+from pi_pilco.moments import cost as cost_module
+from pi_pilco.moments import sines as sines_module
 
 torch.set_num_threads(1)
 DT = torch.float64
@@ -105,6 +106,11 @@ def _cov_stats(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 def _sample(m: torch.Tensor, S: torch.Tensor, N: int, seed: int) -> torch.Tensor:
     L = torch.linalg.cholesky(S)
     return m + torch.randn(N, m.shape[0], generator=_gen(seed), dtype=DT) @ L.T
+
+
+def squashed_policy_moments(rbf: GPMomentParams, u_max: torch.Tensor, m, S):
+    """Moments of ``u = u_max sin(rbf(x))``, the PILCO policy with an RBF network."""
+    return squashed_moments(lambda a, b: gp_moment_match(rbf, a, b), u_max, m, S)
 
 
 def _policy(rbf: GPMomentParams, u_max: torch.Tensor):
@@ -207,7 +213,7 @@ def test_sin_gradients_at_huge_variance() -> None:
         u_max = torch.tensor([1.0, 2.0], dtype=DT, requires_grad=True)
 
         def out(u, m, L, plain: bool = False):
-            return (mm._sin_plain if plain else sin_moment_match)(u, m, _S_from_L(L))
+            return (sines_module._sin_plain if plain else sin_moment_match)(u, m, _S_from_L(L))
 
         assert torch.autograd.gradcheck(out, (u_max, m, L))
         ct = [torch.ones(2, dtype=DT), torch.ones(2, 2, dtype=DT), torch.ones(2, 2, dtype=DT)]
@@ -403,7 +409,7 @@ def test_blocked_pair_products(
     """The pair matrices are made in blocks of rows (one row, 4 rows with a remainder, all at
     once): moments and gradients agree with autograd through the unblocked forward."""
     if block is not None:
-        monkeypatch.setattr(_gp_kernels, "_BLOCK", block)
+        monkeypatch.setattr(gp0_plan, "BLOCK", block)
     p = _make_gp(n=25, D=3, E=3, seed=66, with_iK=with_iK)
     g = _gen(67)
     m = 0.3 * torch.randn(3, generator=g, dtype=DT)
@@ -494,7 +500,7 @@ def test_sin_and_cost_backward_match_autograd_and_gradgradcheck() -> None:
         ct = [torch.randn(s, generator=g, dtype=DT) for s in [(F,), (F, F), (F, F)]]
 
         def sin_out(u, m, L, plain: bool = False):
-            return (mm._sin_plain if plain else sin_moment_match)(u, m, _S_from_L(L))
+            return (sines_module._sin_plain if plain else sin_moment_match)(u, m, _S_from_L(L))
 
         for a, b in zip(
             torch.autograd.grad(sin_out(*inputs), inputs, ct),
@@ -512,7 +518,7 @@ def test_sin_and_cost_backward_match_autograd_and_gradgradcheck() -> None:
 
     def cost_out(m, L, z, A, plain: bool = False):
         if plain:
-            return mm._saturating_cost_plain(m, _S_from_L(L), z, A @ A.T, True)
+            return cost_module._saturating_cost_plain(m, _S_from_L(L), z, A @ A.T, True)
         return saturating_cost(m, _S_from_L(L), z, A @ A.T, return_variance=True)
 
     ct = [torch.tensor(0.7, dtype=DT), torch.tensor(-1.3, dtype=DT)]
@@ -609,19 +615,15 @@ def test_rollout_shapes_symmetry_psd() -> None:
 def test_no_n_n_D_tensor() -> None:
     """n = 1500, D = 48: an (n, n, D) float64 tensor is 864 MB, (n, n) is 18 MB.
 
-    Run in a fresh process so that the peak RSS of value + gradient is not masked by other tests;
-    the module is loaded from its file, without the package's heavier imports.
+    Run in a fresh process so that the peak RSS of value + gradient is not masked by other tests.
     """
-    path = Path(__file__).resolve().parents[1] / "pi_pilco" / "moment_matching.py"
+    root = Path(__file__).resolve().parents[1]
     code = textwrap.dedent(
         f"""
-        import importlib.util, resource, sys, torch
+        import resource, sys, torch
+        sys.path.insert(0, {str(root)!r})
         torch.set_num_threads(1)
-        spec = importlib.util.spec_from_file_location("mm", {str(path)!r})
-        mm = importlib.util.module_from_spec(spec)
-        sys.modules["mm"] = mm
-        spec.loader.exec_module(mm)
-        GPMomentParams, gp_moment_match = mm.GPMomentParams, mm.gp_moment_match
+        from pi_pilco.moments.gp0 import GPMomentParams, gp_moment_match
         n, D, E = 1500, 48, 1
         g = torch.Generator().manual_seed(0)
         X = torch.randn(n, D, generator=g, dtype=torch.float64)

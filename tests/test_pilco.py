@@ -13,7 +13,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 
 import pi_mdp
 from pi_pilco import ModelFileError, PiPILCO
-from pi_pilco.moment_matching import saturating_cost
+from pi_pilco.moments import saturating_cost
 
 FAST = dict(
     horizon=5, action_repeat=2, policy_iterations=3, gp_iterations=5, initial_state_samples=20

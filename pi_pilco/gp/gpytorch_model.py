@@ -1,4 +1,4 @@
-"""The batched GPyTorch model behind :class:`~pi_pilco.gp_model.GPDynamicsModel`: ``E``
+"""The batched GPyTorch model behind :class:`~pi_pilco.gp.GPDynamicsModel`: ``E``
 independent exact GPs with ARD squared-exponential kernels and zero mean, optionally sparse
 (SGPR) through shared inducing points with a fixed relative jitter."""
 

@@ -1,0 +1,117 @@
+"""The exported posterior of :class:`~pi_pilco.gp.GPDynamicsModel`: the detached ``X, beta,
+iK`` and hyperparameters that analytic moment matching (:mod:`pi_pilco.moments.gp0`) and the
+plain-torch prediction need, computed from the raw-unit hyperparameters with our own Cholesky
+factorisations (jitter relative to the signal variance, a :class:`GPFitError` naming the
+matrix instead of GPyTorch's NotPSDError).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import torch
+from torch import Tensor
+
+from pi_pilco.moments.gp0 import GPMomentParams
+
+__all__ = ["JITTERS", "GPFitError", "cholesky_with_jitter", "posterior", "se_kernel"]
+
+DTYPE = torch.float64
+#: Relative jitters tried (times the signal variance) when a Cholesky factorisation fails.
+JITTERS: tuple[float, ...] = (0.0, 1e-10, 1e-9, 1e-8, 1e-7, 1e-6, 1e-5, 1e-4)
+
+
+class GPFitError(RuntimeError):
+    """Raised when the GP cannot be trained or its matrices cannot be factorised."""
+
+
+def se_kernel(a: Tensor, b: Tensor, ls: Tensor, sv: Tensor) -> Tensor:
+    """ARD squared-exponential kernel ``(E, n, m)`` between ``a (n, D)`` and ``b (m, D)``."""
+    centre = a.mean(0)  # centring reduces cancellation in the expanded squared distance
+    aa = (a - centre) / ls[:, None, :]
+    bb = (b - centre) / ls[:, None, :]
+    sq = aa.pow(2).sum(-1)[:, :, None] + bb.pow(2).sum(-1)[:, None, :] - 2 * aa @ bb.mT
+    return sv[:, None, None] * torch.exp(-0.5 * sq.clamp_min(0.0))
+
+
+def cholesky_with_jitter(mat: Tensor, scale: float, what: str) -> tuple[Tensor, float]:
+    """Cholesky factor with jitter escalation; raises :class:`GPFitError` instead of hanging.
+
+    :param mat: symmetric matrix ``(k, k)``.
+    :param scale: what the relative :data:`JITTERS` multiply (the signal variance).
+    :param what: names the matrix, output index and sizes in the error message.
+    """
+    if not (math.isfinite(scale) and bool(torch.isfinite(mat).all())):
+        raise GPFitError(
+            f"Cholesky impossible for {what}: non-finite matrix or signal variance {scale:.3g} "
+            "(NaN/inf hyperparameters?); no jitter can help"
+        )
+    eye = torch.eye(mat.shape[-1], dtype=mat.dtype)
+    for rel in JITTERS:
+        chol, info = torch.linalg.cholesky_ex(mat + rel * scale * eye)
+        if int(info) == 0 and bool(torch.isfinite(chol).all()):
+            return chol, rel * scale
+    raise GPFitError(
+        f"Cholesky failed for {what} even with jitter {JITTERS[-1] * scale:.3g} "
+        f"({JITTERS[-1]:g} x signal variance {scale:.3g}): not positive definite "
+        "(negative noise variance?)"
+    )
+
+
+def posterior(
+    hyp: dict[str, Tensor],
+    inducing_jitter: float,
+    sparse_method: Literal["dtc", "fitc"],
+) -> GPMomentParams:
+    """The posterior of the GP whose raw-unit data and hyperparameters are ``hyp``.
+
+    For the sparse model (``hyp`` holds ``inducing_points``) ``X`` holds the inducing inputs and
+    ``iK`` is ``K_ZZ⁻¹ - (K_ZZ + K_ZX Λ⁻¹ K_XZ)⁻¹``, so that mean = k(x, X) β and latent
+    variance = α² - k(x, X) iK k(X, x) in both cases.
+
+    :param hyp: ``X``, ``Y``, ``lengthscales``, ``signal_variance``, ``noise_variance`` and
+        optionally ``inducing_points`` (see :meth:`~pi_pilco.gp.GPDynamicsModel.get_state`).
+    :param inducing_jitter: jitter always on K_ZZ, relative to α².
+    :param sparse_method: ``"dtc"`` or ``"fitc"`` predictive equations of the sparse model.
+    :raises GPFitError: if a Cholesky factor fails even with jitter (names output and n).
+    """
+    x, y, ls = hyp["X"], hyp["Y"], hyp["lengthscales"]
+    sv, sn = hyp["signal_variance"], hyp["noise_variance"]
+    n, e = x.shape[0], ls.shape[0]
+    z = hyp.get("inducing_points")
+    ik, beta, jit = [], [], []
+    if z is None:
+        kxx = se_kernel(x, x, ls, sv)
+        for i in range(e):
+            kmat = kxx[i] + sn[i] * torch.eye(n, dtype=DTYPE)
+            chol, j = cholesky_with_jitter(kmat, float(sv[i]), f"output {i} (n={n})")
+            ik.append(torch.cholesky_inverse(chol))
+            beta.append(torch.cholesky_solve(y[:, i : i + 1], chol)[:, 0])
+            jit.append(j)
+    else:
+        m = z.shape[0]
+        kzz, kzx = se_kernel(z, z, ls, sv), se_kernel(z, x, ls, sv)
+        eye = torch.eye(m, dtype=DTYPE)
+        for i in range(e):
+            what = f"output {i} (n={n}, m={m} inducing)"
+            base = inducing_jitter * sv[i]
+            lz, j = cholesky_with_jitter(kzz[i] + base * eye, float(sv[i]), "K_ZZ of " + what)
+            j = j + float(base)
+            v = torch.linalg.solve_triangular(lz, kzx[i], upper=False)  # Lz⁻¹ K_ZX
+            lam = sn[i].expand(n)
+            if sparse_method == "fitc":  # Λ = σ² + diag(K_XX - Q_XX)
+                lam = lam + (sv[i] - v.pow(2).sum(0)).clamp_min(0.0)
+            a = v / lam.sqrt()
+            lb, _ = cholesky_with_jitter(eye + a @ a.mT, 1.0, "B = I + A Aᵀ of " + what)
+            lz_inv = torch.linalg.solve_triangular(lz, eye, upper=False)
+            w = torch.linalg.solve_triangular(lb, lz_inv, upper=False)  # Σ = WᵀW
+            # iK = Lz⁻ᵀ (I - B⁻¹) Lz⁻¹ avoids subtracting two large inverses.
+            mid = eye - torch.cholesky_inverse(lb)
+            k_i = lz_inv.mT @ mid @ lz_inv
+            ik.append(0.5 * (k_i + k_i.mT))
+            beta.append(w.mT @ (w @ (kzx[i] @ (y[:, i] / lam))))
+            jit.append(j)
+    xz, jitter = (x if z is None else z).clone(), torch.tensor(jit, dtype=DTYPE)
+    args = (xz, torch.stack(beta), torch.stack(ik), ls.clone(), sv.clone(), sn.clone(), jitter)
+    return GPMomentParams(*args, sparse=z is not None)
