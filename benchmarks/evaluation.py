@@ -3,7 +3,8 @@
 A policy is a batched function ``actions = policy(observations)`` in its own units: natural
 units for a natural policy, Π units for a Π policy (given its :class:`~pi_mdp.PiTransform`),
 exactly as :class:`~pi_mdp.PiMDPWrapper` would present them: Φ_Π with each row's own context
-on the way in, Φ_Π⁻¹ and the natural actuator limits on the way out.
+on the way in, Φ_Π⁻¹ and the natural actuator limits on the way out. Both run the same
+:class:`~pi_mdp.PiPolicyStep`.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks.simulators import SIMULATORS, BatchSimulator
-from pi_mdp import PiTransform
+from pi_mdp import PiPolicyStep, PiTransform
 
 __all__ = ["EvalResult", "PolicyFn", "evaluate", "policy_fn_of"]
 
@@ -106,18 +107,27 @@ def evaluate(
         )
     sim: BatchSimulator = SIMULATORS[env_id](contexts, n_episodes, seed)
     sim.reset(init_std)
-    ctx_rows = sim.context_dict_rows()
+    pi_step = (
+        None
+        if transform is None
+        else PiPolicyStep(
+            transform,
+            sim.context_dict_rows(),  # one context per row
+            action_low=sim.action_low,
+            action_high=sim.action_high,
+        )
+    )
     returns = np.zeros(sim.batch)
     action = np.zeros((sim.batch, len(sim.action_low)))
     for t in range(steps):
         if t % control_interval == 0:
             obs = sim.observe()
-            if transform is not None:
-                obs_pi = np.asarray(transform.observation_to_pi(obs, ctx_rows))
-                action = np.asarray(transform.action_from_pi(policy(obs_pi), ctx_rows))
+            if pi_step is not None:
+                _, action = pi_step(policy, obs)
+                action = action.reshape(sim.batch, -1)
             else:
-                action = np.asarray(policy(obs))
-            action = np.clip(action.reshape(sim.batch, -1), sim.action_low, sim.action_high)
+                action = np.asarray(policy(obs)).reshape(sim.batch, -1)
+                action = np.clip(action, sim.action_low, sim.action_high)
         sim.step(action)
         returns += sim.reward(sim.observe())
     final = sim.observe()

@@ -112,7 +112,7 @@ def equivariance_data(
 
     from benchmarks.grids import POLE_KEYS
     from benchmarks.registry import SYSTEMS
-    from pi_mdp import PiTransform
+    from pi_mdp import PiPolicyStep, PiTransform
     from pi_pilco import PiPILCO
 
     pi_cells = groups.get((system, "pilco", "pi"))
@@ -130,11 +130,14 @@ def equivariance_data(
     rows = rng.choice(len(pi_model.inputs), size=min(100, len(pi_model.inputs)), replace=False)
     states = np.asarray(transform.observation_from_pi(pi_model.inputs[rows, :d], nominal))
 
-    def pi_action(context: dict[str, float]) -> np.ndarray:
-        obs_pi = np.asarray(transform.observation_to_pi(states, context))
+    def pi_policy(obs_pi: np.ndarray) -> np.ndarray:
         with torch.no_grad():
-            a_pi = pi_model.policy(torch.as_tensor(obs_pi)).numpy()
-        return np.asarray(transform.action_from_pi(a_pi, context))[:, 0]
+            return pi_model.policy(torch.as_tensor(obs_pi)).numpy()
+
+    def pi_action(context: dict[str, float]) -> np.ndarray:
+        # the Π policy's request in newtons, before the actuator's clip (no action box)
+        _, action = PiPolicyStep(transform, context)(pi_policy, states)
+        return action[:, 0]
 
     with torch.no_grad():
         natural = nat_model.policy(torch.as_tensor(states)).numpy()[:, 0]

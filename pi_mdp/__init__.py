@@ -14,9 +14,10 @@ os.environ.setdefault("MUJOCO_GL", "disable")
 
 from pi_mdp.buckingham import BuckinghamError, PiBasis, PiGroup, buckingham
 from pi_mdp.envs import register_envs
+from pi_mdp.policy_step import PiPolicyStep
 from pi_mdp.transform import PiTransform, UnitSpec
 from pi_mdp.units import Dimension, UnitError, dimension
-from pi_mdp.wrapper import PiMDPWrapper
+from pi_mdp.wrapper import PiMDPWrapper, make
 
 __version__ = "0.1.0"
 
@@ -26,11 +27,13 @@ __all__ = [
     "PiBasis",
     "PiGroup",
     "PiMDPWrapper",
+    "PiPolicyStep",
     "PiTransform",
     "UnitError",
     "UnitSpec",
     "buckingham",
     "dimension",
+    "make",
     "register_envs",
 ]
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable, Mapping
 from typing import Any, SupportsFloat
 
@@ -10,16 +11,39 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import RecordConstructorArgs
 
+from pi_mdp.policy_step import PiPolicyStep
 from pi_mdp.transform import PiTransform, UnitSpec
 
-__all__ = ["PiMDPWrapper"]
+__all__ = ["ContextSource", "PiMDPWrapper", "make"]
 
-ContextSource = Mapping[str, float] | Callable[[], Mapping[str, float]]
+#: Where the wrapper reads the context: a mapping, a callable with no argument, or a callable
+#: of the unwrapped env (which survives ``gym.make(env.spec)``: it reads the rebuilt env).
+ContextSource = (
+    Mapping[str, float] | Callable[[], Mapping[str, float]] | Callable[[Any], Mapping[str, float]]
+)
+
+
+def _takes_the_env(source: Callable[..., Any]) -> bool:
+    """Whether a context callable wants the unwrapped env (one required positional argument)."""
+    try:
+        parameters = inspect.signature(source).parameters.values()
+    except (TypeError, ValueError):  # some builtins have no signature: call them bare
+        return False
+    positional = (inspect.Parameter.POSITIONAL_ONLY, inspect.Parameter.POSITIONAL_OR_KEYWORD)
+    required = [p for p in parameters if p.kind in positional and p.default is p.empty]
+    if len(required) > 1:
+        raise TypeError(
+            f"PiMDPWrapper(context=...) takes a mapping, a callable with no argument or a "
+            f"callable of the unwrapped env; {source!r} needs {len(required)} arguments"
+        )
+    return len(required) == 1
 
 
 def _box_1d(space: gym.Space[Any], what: str, n_units: int) -> spaces.Box:
     if not isinstance(space, spaces.Box) or len(space.shape) != 1:
         raise TypeError(f"PiMDPWrapper needs a 1-D Box {what} space, got {space}")
+    if not np.issubdtype(space.dtype, np.floating):
+        raise TypeError(f"PiMDPWrapper needs a floating-point {what} space, got {space}")
     if space.shape[0] != n_units:
         raise ValueError(
             f"the env's {what} has {space.shape[0]} entries but its units name {n_units}"
@@ -52,13 +76,20 @@ class PiMDPWrapper(
 
     Units are read from ``env.unwrapped.metadata["units"]`` (plain data or a
     :class:`~pi_mdp.UnitSpec`) unless given. The context is re-read at every reset (and at every
-    step when ``context_on_step``): from ``context`` if given (a mapping, or a callable returning
-    one), else from ``env.unwrapped.get_context()``, else from attributes
-    ``env.unwrapped.<name>``.
+    step when ``context_on_step``): from ``context`` if given (a mapping, a callable with no
+    argument, or a callable of the unwrapped env, e.g. one that reads a MuJoCo model), else
+    from ``env.unwrapped.get_context()``, else from attributes ``env.unwrapped.<name>``.
 
     The action space is the natural action box mapped to Π units at the context seen at
     construction. Observation entries whose Π-group involves the context get unbounded limits
-    (their Π range moves with the context); context-free entries keep their bounds.
+    (their Π range moves with the context); context-free entries keep their bounds. Both
+    spaces, and the observations returned, keep the inner env's dtypes.
+
+    The constructor's arguments are recorded the Gymnasium way
+    (:class:`gymnasium.utils.RecordConstructorArgs`), with the units as plain data even when
+    they were read from the env's metadata: ``gym.make(env.spec)`` rebuilds the wrapped env,
+    units and context source included (``metadata`` set on an instance does not survive the
+    rebuild; Gymnasium's ``check_env`` rebuilds the env this way).
 
     :param env: the env to wrap (natural units).
     :param units: its units, if it does not declare them.
@@ -78,13 +109,6 @@ class PiMDPWrapper(
         context_groups_in_observation: bool = False,
         context_on_step: bool = False,
     ) -> None:
-        RecordConstructorArgs.__init__(
-            self,
-            units=units,
-            context=context,
-            context_groups_in_observation=context_groups_in_observation,
-            context_on_step=context_on_step,
-        )
         gym.Wrapper.__init__(self, env)
         if units is None:
             units = env.unwrapped.metadata.get("units")
@@ -98,6 +122,14 @@ class PiMDPWrapper(
                 )
         self.transform = PiTransform(units)
         spec = self.transform.spec
+        # recorded after the units are resolved: the rebuilt env need not carry metadata
+        RecordConstructorArgs.__init__(
+            self,
+            units=spec.to_dict(),
+            context=context,
+            context_groups_in_observation=context_groups_in_observation,
+            context_on_step=context_on_step,
+        )
         self._natural_obs_space = _box_1d(
             env.observation_space, "observation", len(spec.observation)
         )
@@ -111,19 +143,21 @@ class PiMDPWrapper(
         bounds = np.stack(
             [self._natural_act_space.low * k_act, self._natural_act_space.high * k_act]
         )
+        act_dtype = self._natural_act_space.dtype
         self.action_space = spaces.Box(
-            bounds.min(axis=0).astype(np.float32),
-            bounds.max(axis=0).astype(np.float32),
-            dtype=np.float32,
+            bounds.min(axis=0).astype(act_dtype),
+            bounds.max(axis=0).astype(act_dtype),
+            dtype=act_dtype,
         )
         context_free = ~self.transform.observation_exponents.any(axis=1)
         low = np.where(context_free, self._natural_obs_space.low, -np.inf)
         high = np.where(context_free, self._natural_obs_space.high, np.inf)
         n_groups = len(self.transform.basis.context_groups) if context_groups_in_observation else 0
+        obs_dtype = self._natural_obs_space.dtype
         self.observation_space = spaces.Box(
-            np.concatenate([low, np.zeros(n_groups)]).astype(np.float32),
-            np.concatenate([high, np.full(n_groups, np.inf)]).astype(np.float32),
-            dtype=np.float32,
+            np.concatenate([low, np.zeros(n_groups)]).astype(obs_dtype),
+            np.concatenate([high, np.full(n_groups, np.inf)]).astype(obs_dtype),
+            dtype=obs_dtype,
         )
 
     # ------------------------------------------------------------------ context
@@ -133,7 +167,10 @@ class PiMDPWrapper(
         source = self._context_source
         inner = self.env.unwrapped
         if source is not None:
-            raw = source() if callable(source) else source
+            if callable(source):
+                raw = source(inner) if _takes_the_env(source) else source()  # type: ignore[call-arg]
+            else:
+                raw = source
         elif hasattr(inner, "get_context"):
             raw = inner.get_context()
         else:
@@ -170,24 +207,25 @@ class PiMDPWrapper(
     def _set_context(self, context: dict[str, float]) -> None:
         # the context is fixed within an episode: compute the scale vectors once, not per step
         self.context = context
-        self._k_obs = np.asarray(self.transform.observation_scale(context), dtype=np.float64)
-        self._k_act = np.asarray(self.transform.action_scale(context), dtype=np.float64)
-        self._groups = np.asarray(self.transform.context_groups(context), dtype=np.float64)
+        #: the Π-policy step at the current context (shared with the batched evaluator)
+        self.policy_step = PiPolicyStep(
+            self.transform,
+            context,
+            context_groups=self.context_groups_in_observation,
+            action_low=self._natural_act_space.low,
+            action_high=self._natural_act_space.high,
+        )
 
     # ------------------------------------------------------------------ Φ_Π plumbing
 
     def observation_to_pi(self, obs: np.ndarray) -> np.ndarray:
-        """Φ_Π of a natural observation at the current context (plus context groups if asked)."""
-        obs_pi = np.asarray(obs, dtype=np.float64) * self._k_obs
-        if self.context_groups_in_observation:
-            obs_pi = np.concatenate([obs_pi, self._groups])
-        return obs_pi.astype(np.float32)
+        """Φ_Π of a natural observation at the current context (plus context groups if asked),
+        in the dtype of the observation space."""
+        return self.policy_step.observation_to_pi(obs, dtype=self.observation_space.dtype)
 
     def action_from_pi(self, action_pi: np.ndarray) -> np.ndarray:
         """Φ_Π⁻¹ of a Π action at the current context, clipped to the natural actuator limits."""
-        natural = np.asarray(action_pi, dtype=np.float64) / self._k_act
-        space = self._natural_act_space
-        return np.minimum(np.maximum(natural, space.low), space.high).astype(space.dtype)
+        return self.policy_step.action_from_pi(action_pi, dtype=self._natural_act_space.dtype)
 
     # ------------------------------------------------------------------ gym API
 
@@ -217,3 +255,48 @@ class PiMDPWrapper(
             self._set_context(self._read_context())
         info = {**info, "natural_action": natural_action, "natural_observation": obs}
         return self.observation_to_pi(obs), reward, terminated, truncated, info
+
+
+def _reports_its_context(env_id: str | gym.envs.registration.EnvSpec) -> bool:
+    """Whether the env class behind an id has ``get_context`` (so takes ``context=`` itself)."""
+    spec = gym.spec(env_id) if isinstance(env_id, str) else env_id
+    entry = spec.entry_point
+    creator = gym.envs.registration.load_env_creator(entry) if isinstance(entry, str) else entry
+    return callable(getattr(creator, "get_context", None))
+
+
+def make(
+    env_id: str | gym.envs.registration.EnvSpec,
+    units: UnitSpec | Mapping[str, Any] | None = None,
+    context: ContextSource | None = None,
+    context_groups_in_observation: bool = False,
+    context_on_step: bool = False,
+    **kwargs: Any,
+) -> PiMDPWrapper:
+    """``gym.make(env_id, **kwargs)`` wrapped in :class:`PiMDPWrapper`, in one call.
+
+    ``gym.make(env.spec)`` of the result rebuilds it, units and context source included.
+
+    :param env_id: a registered env id (or spec), e.g. ``"InvertedPendulum-v5"``.
+    :param units: the env's units, if it does not declare them in ``metadata["units"]``.
+    :param context: for an env that reports its own context (``get_context()``, as the
+        contextual envs of :mod:`pi_mdp.envs`), a mapping given to ``gym.make`` as the env's
+        ``context=`` (it sets the physics); otherwise the wrapper's context source: a mapping,
+        a callable with no argument, or a callable of the unwrapped env.
+    :param context_groups_in_observation: see :class:`PiMDPWrapper`.
+    :param context_on_step: see :class:`PiMDPWrapper`.
+    :param kwargs: keyword arguments of ``gym.make`` (the env's own, ``max_episode_steps``...).
+    """
+    source = context
+    if context is not None and isinstance(context, Mapping) and _reports_its_context(env_id):
+        if "context" in kwargs:
+            raise TypeError("pi_mdp.make got context= twice (as its argument and in kwargs)")
+        kwargs["context"] = dict(context)
+        source = None
+    return PiMDPWrapper(
+        gym.make(env_id, **kwargs),
+        units=units,
+        context=source,
+        context_groups_in_observation=context_groups_in_observation,
+        context_on_step=context_on_step,
+    )

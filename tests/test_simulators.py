@@ -45,3 +45,82 @@ def test_same_initial_states_at_every_context():
     sim.reset()
     obs = sim.observe()
     np.testing.assert_array_equal(obs[:4], obs[4:])
+
+
+# ------------------------------------------------ the evaluator and the wrapper, side by side
+
+PI_CASES = [
+    ("pi_mdp/Pendulum-v0", [{"m": 1.0, "l": 1.0}, {"m": 2.5, "l": 0.6, "g": 9.0}]),
+    ("pi_mdp/CartpoleSwingup-v0", [{}, {"pole_mass": 0.3, "pole_length": 0.6, "cart_mass": 2.0}]),
+]
+
+
+def _policy_of(amplitude):
+    """A fixed nonlinear Π policy, large enough to hit the actuator limits at some states."""
+
+    def pi_policy(obs_pi):
+        obs_pi = np.asarray(obs_pi, dtype=np.float64)
+        weights = np.linspace(-2.0, 3.0, obs_pi.shape[-1])
+        return amplitude * np.tanh(obs_pi @ weights + 0.3)[..., None]
+
+    return pi_policy
+
+
+@pytest.mark.parametrize(("env_id", "contexts"), PI_CASES)
+def test_batched_evaluator_and_wrapped_env_take_the_same_pi_steps(env_id, contexts, monkeypatch):
+    """benchmarks.evaluation.evaluate and PiMDPWrapper compose Φ_Π, the policy, Φ_Π⁻¹ and the
+    clip the same way: on the evaluator's states, the wrapped env sees the same Π observations
+    and sends the same natural actions (up to the env's float32 observations)."""
+    import benchmarks.evaluation as evaluation
+    from pi_mdp import PiMDPWrapper, PiTransform
+
+    base = evaluation.SIMULATORS[env_id]
+    seen_states, sent_actions, policy_inputs = [], [], []
+
+    class Recording(base):  # records the state before each step and the action it gets
+        def step(self, action):
+            if base is BatchPendulum:
+                seen_states.append(np.stack([self.theta, self.theta_dot], axis=-1))
+            else:
+                seen_states.append(np.concatenate(self._qpos_qvel(), axis=-1))
+            sent_actions.append(np.array(action, dtype=np.float64))
+            super().step(action)
+
+    # 1.5 times the Π actuator limit at the first context: clipped at some states only
+    _pi_policy = _policy_of(1.5 * PiMDPWrapper(gym.make(env_id)).action_space.high[0])
+
+    def policy(obs_pi):
+        policy_inputs.append(np.array(obs_pi))
+        return _pi_policy(obs_pi)
+
+    monkeypatch.setitem(evaluation.SIMULATORS, env_id, Recording)
+    steps, n_episodes = 25, 2
+    transform = PiTransform(gym.make(env_id).unwrapped.metadata["units"])
+    evaluation.evaluate(
+        policy, env_id, contexts, n_episodes=n_episodes, steps=steps, transform=transform
+    )
+    states, actions, inputs = map(np.stack, (seen_states, sent_actions, policy_inputs))
+    high = Recording.action_high[0]
+    assert np.any(np.abs(actions) == high) and np.any(np.abs(actions) < high)  # clip exercised
+
+    for row in range(len(contexts) * n_episodes):
+        env = PiMDPWrapper(gym.make(env_id, context=contexts[row // n_episodes]))
+        env.reset(seed=0)
+        inner = env.unwrapped
+        for t in range(steps):
+            if base is BatchPendulum:
+                inner.state = states[t, row].copy()
+                natural_obs = inner._obs()
+            else:
+                inner.set_state(states[t, row, :2], states[t, row, 2:])
+                natural_obs = inner._obs64().astype(np.float32)
+            obs_pi = env.observation_to_pi(natural_obs)
+            np.testing.assert_allclose(obs_pi, inputs[t, row], rtol=2e-6, atol=1e-6)
+            *_, info = env.step(_pi_policy(obs_pi))
+            np.testing.assert_allclose(
+                info["natural_action"], actions[t, row], rtol=2e-5, atol=1e-5
+            )
+            # on the evaluator's own float64 Π observation, the wrapper's Φ_Π⁻¹ and clip agree
+            # to rounding (the per-row scales are exp(E log c), the one-context ones powers)
+            same_input = env.policy_step.action_from_pi(_pi_policy(inputs[t, row]))
+            np.testing.assert_allclose(same_input, actions[t, row], rtol=1e-13, atol=0)

@@ -206,3 +206,127 @@ def test_a_context_that_contradicts_the_env_is_refused():
         PiMDPWrapper(
             gym.make("pi_mdp/Pendulum-v0"), context={"m": 1.0, "l": 1.0, "g": 10.0, "mass": 3.0}
         )
+
+
+# --------------------------------------------------------- stock envs, specs and pi_mdp.make
+
+INVERTED_PENDULUM_UNITS = {
+    "observation": {"x": "m", "theta": "rad", "x_dot": "m/s", "theta_dot": "rad/s"},
+    # the action is the motor's control: force = gear (100) * ctrl, still a force
+    "action": {"force": "hN"},
+    "context": {"pole_mass": "kg", "pole_length": "m", "g": "m/s^2"},
+}
+
+
+def inverted_pendulum_context(env):
+    """The context of Gymnasium's InvertedPendulum, read from its MuJoCo model."""
+    model = env.unwrapped.model
+    pole = model.body("pole").id
+    half_length = float(model.geom("cpole").size[1])
+    return {
+        "pole_mass": float(model.body_mass[pole]),
+        "pole_length": 2.0 * half_length,
+        "g": float(-model.opt.gravity[2]),
+    }
+
+
+def test_check_env_passes_on_a_wrapped_stock_mujoco_env():
+    """Gymnasium's check_env rebuilds the env from its spec: units passed to the wrapper, or
+    read from metadata set on the instance, and the context callable must survive that."""
+    pytest.importorskip("mujoco")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        env = PiMDPWrapper(
+            gym.make("InvertedPendulum-v5"),
+            units=INVERTED_PENDULUM_UNITS,
+            context=inverted_pendulum_context,
+        )
+        check_env(env, skip_render_check=True)
+        inner = gym.make("InvertedPendulum-v5")
+        inner.unwrapped.metadata = {
+            **inner.unwrapped.metadata,
+            "units": INVERTED_PENDULUM_UNITS,
+        }
+        check_env(PiMDPWrapper(inner, context=inverted_pendulum_context), skip_render_check=True)
+    assert env.context["g"] == pytest.approx(9.81)
+    assert env.context["pole_length"] == pytest.approx(0.6, rel=1e-5)
+
+
+def test_gym_make_of_the_spec_rebuilds_the_wrapped_env():
+    pytest.importorskip("mujoco")
+    env = pi_mdp.make(
+        "InvertedPendulum-v5", units=INVERTED_PENDULUM_UNITS, context=inverted_pendulum_context
+    )
+    rebuilt = gym.make(env.spec)
+    assert isinstance(rebuilt, PiMDPWrapper) and rebuilt.unwrapped is not env.unwrapped
+    assert rebuilt.transform.spec == env.transform.spec
+    assert rebuilt.context == env.context
+    obs, _ = env.reset(seed=3)
+    obs_rebuilt, _ = rebuilt.reset(seed=3)
+    np.testing.assert_array_equal(obs_rebuilt, obs)
+    action = env.action_space.high * 0.5
+    for _ in range(5):
+        obs, *_ = env.step(action)
+        obs_rebuilt, *_ = rebuilt.step(action)
+        np.testing.assert_array_equal(obs_rebuilt, obs)
+    # Π(x_dot) = x_dot / sqrt(l g) at l = 0.6 m, g = 9.81 m/s²
+    natural = env.unwrapped.data.qvel[0]
+    assert obs[2] == pytest.approx(natural / np.sqrt(0.6 * 9.81), rel=1e-5)
+
+
+def test_make_gives_a_contextual_env_its_context():
+    env = pi_mdp.make("pi_mdp/Pendulum-v0", context={"m": 2.0, "l": 0.5}, max_speed=None)
+    assert env.unwrapped.get_context() == {"m": 2.0, "l": 0.5, "g": 10.0}
+    assert env.unwrapped.max_speed is None
+    np.testing.assert_allclose(env.action_space.high, [2.0 / (2.0 * 0.5 * 10.0)], rtol=1e-6)
+    rebuilt = gym.make(env.spec)
+    assert rebuilt.unwrapped.get_context() == env.unwrapped.get_context()
+    # units read from the env's metadata are recorded as plain data in the spec
+    assert env.spec.additional_wrappers[-1].kwargs["units"]["action"] == {"torque": "N*m"}
+
+
+class Float64Spring(SpringMass):
+    """SpringMass with float64 spaces and observations."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (2,), np.float64)
+        self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float64)
+
+    def reset(self, *, seed=None, options=None):
+        _, info = super().reset(seed=seed, options=options)
+        return self.state.copy(), info
+
+    def step(self, action):
+        super().step(action)
+        return self.state.copy(), 0.0, False, False, {}
+
+
+def test_the_inner_envs_dtype_is_kept():
+    env = PiMDPWrapper(Float64Spring(mass=2.0, stiffness=8.0))
+    assert env.observation_space.dtype == np.float64 and env.action_space.dtype == np.float64
+    obs, info = env.reset(seed=0)
+    assert obs.dtype == np.float64
+    # float64 all the way: Π(x) = x / length exactly, no float32 rounding
+    assert obs[0] == info["natural_observation"][0] / 0.5
+    obs, *_, info = env.step(np.array([0.1]))
+    assert obs.dtype == np.float64 and info["natural_action"].dtype == np.float64
+    assert env.observation_space.contains(obs) and env.action_space.contains(np.array([0.1]))
+    float32 = PiMDPWrapper(SpringMass())
+    assert float32.observation_space.dtype == np.float32
+    assert float32.reset(seed=0)[0].dtype == np.float32
+
+
+def test_context_callables_with_and_without_the_env():
+    inner = SpringMass(with_units=False)
+    env = PiMDPWrapper(
+        inner,
+        units=SPRING_UNITS,
+        context=lambda e: {"mass": e.mass, "stiffness": 2.0, "length": 1.0},
+    )
+    assert env.context["mass"] == 1.0
+    inner.mass = 5.0
+    env.reset(seed=0)
+    assert env.context["mass"] == 5.0
+    with pytest.raises(TypeError, match="needs 2 arguments"):
+        PiMDPWrapper(inner, units=SPRING_UNITS, context=lambda a, b: {})
