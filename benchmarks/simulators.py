@@ -16,7 +16,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
-from pi_mdp.envs.base import ContextualEnv
+from pi_mdp.envs.base import ContextualEnv, saturating_reward
 from pi_mdp.envs.cartpole import MAX_FORCE, ContextualCartpoleEnv, observation_from_qpos_qvel
 from pi_mdp.envs.pendulum import MAX_SPEED, MAX_TORQUE, ContextualPendulumEnv, pendulum_step
 
@@ -62,9 +62,9 @@ class BatchSimulator:
         return {k: self.context_rows[:, i] for i, k in enumerate(self.context_names)}
 
     def reward(self, obs: np.ndarray) -> np.ndarray:
-        """Per-step reward in [0, 1] of each row (the env's own saturating reward)."""
-        delta = obs - self._target
-        return np.exp(-0.5 * np.einsum("bi,bij,bj->b", delta, self._weights, delta))
+        """Per-step reward in [0, 1] of each row (the env's own saturating reward, with the
+        weight of the row's context)."""
+        return saturating_reward(obs, self._target, self._weights)
 
     def upright_angle(self, obs: np.ndarray) -> np.ndarray:
         """Angle of the pole from upright (rad), from the cos/sin entries."""

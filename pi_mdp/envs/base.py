@@ -15,14 +15,21 @@ __all__ = ["ContextualEnv", "saturating_reward"]
 def saturating_reward(obs: np.ndarray, target: np.ndarray, weight: np.ndarray) -> np.ndarray:
     """Per-step reward ``exp(-(o - o*)^T W (o - o*) / 2)`` in [0, 1], batched over rows.
 
-    PILCO's saturating cost is ``1 - reward``.
+    PILCO's saturating cost is ``1 - reward``. The one definition of the reward: the envs'
+    :meth:`ContextualEnv.reward_from_observation` and the batched simulators of the benchmarks
+    (one ``W`` per row, for a row per context) both call it.
 
     :param obs: observations ``(..., d)``.
     :param target: the target observation ``o*`` ``(d,)``.
-    :param weight: the positive semi-definite weight ``W`` ``(d, d)``.
+    :param weight: the positive semi-definite weight ``W``: ``(d, d)``, or one per row
+        ``(..., d, d)`` matching the leading dimensions of ``obs``.
     """
     delta = np.asarray(obs, dtype=np.float64) - target
-    quad = np.einsum("...i,ij,...j->...", delta, weight, delta)
+    weight = np.asarray(weight, dtype=np.float64)
+    if weight.ndim == 2:
+        quad = np.einsum("...i,ij,...j->...", delta, weight, delta)
+    else:
+        quad = np.einsum("...i,...ij,...j->...", delta, weight, delta)
     return np.exp(-0.5 * quad)
 
 
