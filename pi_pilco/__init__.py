@@ -4,6 +4,7 @@ from pi_pilco.gp import GPDynamicsModel, GPFitError
 from pi_pilco.pilco import PiPILCO
 from pi_pilco.policies import LinearPolicy, PILCOPolicy, RBFPolicy
 from pi_pilco.serialization import ModelFileError
+from pi_pilco.settings import PILCOSettings
 
 __all__ = [
     "GPDynamicsModel",
@@ -11,6 +12,7 @@ __all__ = [
     "LinearPolicy",
     "ModelFileError",
     "PILCOPolicy",
+    "PILCOSettings",
     "PiPILCO",
     "RBFPolicy",
 ]

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -17,7 +16,6 @@ from pi_pilco.moments.cost import saturating_cost
 
 __all__ = [
     "EnvCost",
-    "check_settings",
     "check_spaces",
     "env_cost",
     "pi_units_of",
@@ -184,61 +182,3 @@ def env_cost(
             f"got {weight_t.tolist()} with eigenvalues {eigenvalues.tolist()}"
         )
     return EnvCost(target_t, weight_t, to_natural, transform, context)
-
-
-def check_settings(
-    *,
-    horizon: Any,
-    action_repeat: Any,
-    episode_steps: Any,
-    n_random_episodes: Any,
-    random_action_hold: Any,
-    policy_iterations: Any,
-    gp_iterations: Any,
-    sparse_threshold: Any,
-    num_inducing: Any,
-    cost_exploration: Any,
-    initial_state_samples: Any,
-    policy_restarts: Any,
-) -> None:
-    """Refuse bad :class:`~pi_pilco.PiPILCO` settings before anything is built, naming the
-    parameter and its value (the parameters are PiPILCO's).
-
-    :raises ValueError: for the first bad setting.
-    """
-
-    def is_int(value: Any) -> bool:
-        return isinstance(value, int) and not isinstance(value, bool)
-
-    for name, value in (
-        ("horizon", horizon),
-        ("action_repeat", action_repeat),
-        ("random_action_hold", random_action_hold),
-        ("policy_iterations", policy_iterations),
-        ("gp_iterations", gp_iterations),
-        ("initial_state_samples", initial_state_samples),
-        ("sparse_threshold", sparse_threshold),
-        ("num_inducing", num_inducing),
-    ):
-        if not is_int(value) or value < 1:
-            raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    if not is_int(n_random_episodes) or n_random_episodes < 1:
-        raise ValueError(
-            f"n_random_episodes must be an integer >= 1 (the GP needs data), got "
-            f"{n_random_episodes!r}"
-        )
-    if episode_steps is not None and (
-        not is_int(episode_steps) or episode_steps < action_repeat or episode_steps % action_repeat
-    ):
-        raise ValueError(
-            f"episode_steps must be a positive multiple of action_repeat={action_repeat}, "
-            f"got {episode_steps!r}"
-        )
-    if not is_int(policy_restarts) or policy_restarts < 0:
-        raise ValueError(f"policy_restarts must be an integer >= 0, got {policy_restarts!r}")
-    if (
-        isinstance(cost_exploration, bool)
-        or not isinstance(cost_exploration, int | float)
-        or not math.isfinite(cost_exploration)
-    ):
-        raise ValueError(f"cost_exploration must be a finite number, got {cost_exploration!r}")

@@ -93,7 +93,7 @@ def log_iteration(
         record["gp_seconds"] = report.seconds
     if "opt" in info:
         opt = info["opt"]
-        predicted_return = model.horizon - opt["best_loss"]
+        predicted_return = model.settings.horizon - opt["best_loss"]
         logger.record("pilco/predicted_return", predicted_return)
         logger.record("pilco/policy_loss", opt["best_loss"])
         logger.record("pilco/policy_evaluations", len(opt["losses"]))
@@ -112,13 +112,13 @@ def log_iteration(
             warm, *fresh = opt["restart_losses"]
             won = float(min(fresh) < warm)
             logger.record("pilco/restart_won", won)
-            logger.record("pilco/warm_start_predicted_return", model.horizon - warm)
+            logger.record("pilco/warm_start_predicted_return", model.settings.horizon - warm)
             record["restart_won"] = won
     if "prediction" in info:
         # predicted_return covers the horizon; this covers the real episode's model steps,
         # the same steps as real_return (they differ when episode and horizon differ)
         costs = info["prediction"][2]
-        steps = min(len(costs), model.control_steps // model.action_repeat)
+        steps = min(len(costs), model.control_steps // model.settings.action_repeat)
         episode_return = float(steps - costs[:steps].sum())
         logger.record("pilco/predicted_episode_return", episode_return)
         record["predicted_episode_return"] = episode_return

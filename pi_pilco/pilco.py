@@ -23,25 +23,20 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import VecEnv
 
-from pi_pilco.angles import AngleLayout, angle_pairs, initial_state_distribution
-from pi_pilco.common import (
-    EnvCost,
-    check_settings,
-    check_spaces,
-    env_cost,
-    pi_units_of,
-    units_mismatch,
-)
+from pi_pilco.angles import AngleLayout, initial_state_distribution
+from pi_pilco.common import EnvCost, check_spaces, env_cost, pi_units_of, units_mismatch
 from pi_pilco.diagnostics import log_iteration
 from pi_pilco.gp import GPDynamicsModel
 from pi_pilco.moments import gp_moment_match, rollout
 from pi_pilco.optimisation import minimise_lbfgs
 from pi_pilco.policies import LinearPolicy, PILCOPolicy, RBFPolicy
 from pi_pilco.rollouts import Actor, random_actor, run_episode, sample_resets
+from pi_pilco.settings import PILCOSettings
 
 __all__ = ["PiPILCO"]
 
 DTYPE = torch.float64
+_SETTINGS = frozenset(PILCOSettings.names())
 SelfPiPILCO = TypeVar("SelfPiPILCO", bound="PiPILCO")
 
 
@@ -53,49 +48,19 @@ class PiPILCO(BaseAlgorithm):
     ``horizon`` model steps with analytic moment matching, run one real episode with the policy
     and add it to the data. ``total_timesteps`` counts real env steps.
 
+    The algorithm settings (``horizon`` to ``policy_restarts`` below) are the fields of
+    :class:`~pi_pilco.PILCOSettings`, where each is documented; the model keeps them as
+    :attr:`settings` and reads and writes each as an attribute (``model.horizon``).
+
     :param policy: ``"RBFPolicy"``, ``"LinearPolicy"`` or a :class:`PILCOPolicy` subclass.
     :param env: the env (natural, or wrapped in :class:`~pi_mdp.PiMDPWrapper` for Π-PILCO), its
         id, or a VecEnv holding one env.
-    :param horizon: prediction horizon H in model steps.
-    :param action_repeat: env steps per model step (the action is held; PILCO's control
-        interval is ``action_repeat * env dt``).
-    :param episode_steps: env steps per real training episode (default ``horizon *
-        action_repeat``).
-    :param n_random_episodes: episodes with uniformly random actions before the first fit.
-    :param random_action_hold: model steps each random action is held (1: a new uniform draw
-        every model step). Held actions excite slow modes that i.i.d. draws average out (on
-        the cart-pole, forces held 0.3 s swing the pole over the top where forces redrawn
-        every 0.1 s barely move it); there it did not speed up learning, see the PILCO page.
-    :param policy_iterations: L-BFGS iterations of each policy optimisation.
-    :param gp_iterations: L-BFGS iterations of each GP hyperparameter fit.
-    :param sparse_threshold: above this many data points the GP uses inducing points.
-    :param num_inducing: number of inducing points of the sparse GP.
-    :param cost_target: target natural observation of the saturating cost (default: the env's
-        ``reward_target``).
-    :param cost_weight: its weight matrix W (default: the env's ``reward_weight``).
-    :param cost_exploration: weight ``b`` of the cost's predicted standard deviation in the
-        policy objective, ``E[c] + b·std[c]`` per step (MATLAB PILCO's ``cost.expl``; Deisenroth
-        suggests ``b = -0.2``). Negative values favour predicted states whose cost is uncertain
-        (a state distribution spread across the cost's edge), an exploration bonus; 0 (default)
-        is the plain expected cost. Predicted returns are logged without it.
-    :param initial_state_samples: resets sampled to estimate the initial state distribution.
-    :param checkpoint: recompute rollout steps in the backward pass (memory O(one step)).
-    :param angle_observations: ``(cos index, sin index)`` of each angle held in the observation
-        as a cosine-sine pair, or None. With it the model state holds θ itself (unwrapped along
-        episodes; the GP predicts Δθ) and is augmented with ``(sin θ, cos θ)`` by exact moment
-        matching for the GP inputs, the policy inputs and the cost (MATLAB PILCO's ``gTrig``,
-        see :mod:`pi_pilco.angles`). The policy still acts on observations. None (default):
-        the model state is the observation.
-    :param policy_restarts: after optimising the current policy, optimise this many fresh
-        random initialisations too (drawn around all data so far) and keep the policy of the
-        best predicted return. It gets the optimisation out of local optima that warm starts
-        keep it in (e.g. a cart-pole policy whose lengthscales for the angle grew so large that
-        it ignores the angle and spins the pole); each costs one more optimisation.
     :param policy_kwargs: keyword arguments of the policy (e.g. ``n_basis``).
     :param tensorboard_log: TensorBoard log folder, or None.
     :param verbose: 0 silent, 1 one table per iteration, 2 debug.
     :param seed: seed of numpy, torch, the env and the policy initialisation.
     :param device: only ``"cpu"`` (GP linear algebra in float64).
+    :raises ValueError: for a bad setting, naming it and its value.
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
@@ -131,20 +96,8 @@ class PiPILCO(BaseAlgorithm):
         device: str = "cpu",
         _init_setup_model: bool = True,
     ) -> None:
-        check_settings(
-            horizon=horizon,
-            action_repeat=action_repeat,
-            episode_steps=episode_steps,
-            n_random_episodes=n_random_episodes,
-            random_action_hold=random_action_hold,
-            policy_iterations=policy_iterations,
-            gp_iterations=gp_iterations,
-            sparse_threshold=sparse_threshold,
-            num_inducing=num_inducing,
-            cost_exploration=cost_exploration,
-            initial_state_samples=initial_state_samples,
-            policy_restarts=policy_restarts,
-        )
+        # the keyword arguments that are settings, validated (naming the field and value)
+        settings = PILCOSettings.from_dict(locals())
         if str(device) != "cpu":
             raise ValueError(f"PiPILCO runs on the CPU in float64, got device={device!r}")
         if isinstance(env, str):
@@ -165,25 +118,9 @@ class PiPILCO(BaseAlgorithm):
             seed=seed,
             supported_action_spaces=(gym.spaces.Box,),
         )
-        self.horizon = horizon
-        self.action_repeat = action_repeat
-        self.episode_steps = episode_steps
-        self.n_random_episodes = n_random_episodes
-        self.random_action_hold = random_action_hold
-        self.policy_iterations = policy_iterations
-        self.gp_iterations = gp_iterations
-        self.sparse_threshold = sparse_threshold
-        self.num_inducing = num_inducing
-        self.cost_target = None if cost_target is None else np.asarray(cost_target, dtype=float)
-        self.cost_weight = None if cost_weight is None else np.asarray(cost_weight, dtype=float)
-        self.cost_exploration = float(cost_exploration)
-        self.initial_state_samples = initial_state_samples
-        self.checkpoint = checkpoint
-        self.angle_observations: list[tuple[int, int]] | None = (
-            None if angle_observations is None else angle_pairs(angle_observations)
-        )
+        #: the algorithm settings (also read and written as attributes: ``model.horizon``)
+        self.settings = settings
         self.angle_layout: AngleLayout | None = None
-        self.policy_restarts = policy_restarts
         # training data at the model's control interval, in model units
         self.inputs = np.zeros((0, 0))
         self.targets = np.zeros((0, 0))
@@ -200,12 +137,27 @@ class PiPILCO(BaseAlgorithm):
         if _init_setup_model:
             self._setup_model()
 
+    # ------------------------------------------------------------------ settings
+
+    def __getattr__(self, name: str) -> Any:
+        # only called when normal lookup fails: the settings, read as attributes
+        settings = self.__dict__.get("settings")
+        if settings is not None and name in _SETTINGS:
+            return getattr(settings, name)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name in _SETTINGS:  # a new, validated settings object
+            self.settings = self.settings.replace(**{name: value})
+        else:
+            super().__setattr__(name, value)
+
     # ------------------------------------------------------------------ setup
 
     @property
     def control_steps(self) -> int:
         """Env steps of one real training episode."""
-        return self.episode_steps or self.horizon * self.action_repeat
+        return self.settings.episode_steps or self.settings.horizon * self.settings.action_repeat
 
     def _setup_model(self) -> None:
         self.set_random_seed(self.seed)
@@ -228,8 +180,8 @@ class PiPILCO(BaseAlgorithm):
         act_dim = self.policy.action_dim
         self.angle_layout = (
             None
-            if self.angle_observations is None
-            else AngleLayout.make(obs_dim, self.angle_observations)
+            if self.settings.angle_observations is None
+            else AngleLayout.make(obs_dim, self.settings.angle_observations)
         )
         state_dim = self.state_dim
         # unseeded: fresh entropy, as SB3 does (seed 0 for everyone would be a hidden seed)
@@ -239,8 +191,8 @@ class PiPILCO(BaseAlgorithm):
         self.dynamics = GPDynamicsModel(
             obs_dim + act_dim,
             state_dim,
-            sparse_threshold=self.sparse_threshold,
-            num_inducing=self.num_inducing,
+            sparse_threshold=self.settings.sparse_threshold,
+            num_inducing=self.settings.num_inducing,
             seed=seed,
         )
         self.inputs = np.zeros((0, obs_dim + act_dim))
@@ -259,7 +211,9 @@ class PiPILCO(BaseAlgorithm):
 
     def _set_cost(self) -> None:
         assert self.env is not None
-        self.cost = env_cost(self.env, self.policy.obs_dim, self.cost_target, self.cost_weight)
+        self.cost = env_cost(
+            self.env, self.policy.obs_dim, self.settings.cost_target, self.settings.cost_weight
+        )
         if self.angle_layout is not None:
             # a (cos, sin) pair must reach the model as it is: Π units scale it by 1 (it is
             # dimensionless), any other scale would break cos² + sin² = 1
@@ -316,7 +270,7 @@ class PiPILCO(BaseAlgorithm):
     # ------------------------------------------------------------------ data collection
 
     def _estimate_initial_state(self, env: VecEnv) -> None:
-        samples = sample_resets(env, self.initial_state_samples)
+        samples = sample_resets(env, self.settings.initial_state_samples)
         if self.angle_layout is not None:
             mean_z, cov_z = initial_state_distribution(samples, self.angle_layout)
             mean = torch.as_tensor(mean_z, dtype=DTYPE)
@@ -329,7 +283,7 @@ class PiPILCO(BaseAlgorithm):
 
     def _run_episode(self, callback: BaseCallback, act: Actor) -> tuple[dict[str, float], bool]:
         """One real episode; adds its transitions to the data. Returns stats, keep-going flag."""
-        episode = run_episode(self, callback, act, self.action_repeat, self.control_steps)
+        episode = run_episode(self, callback, act, self.settings.action_repeat, self.control_steps)
         trajectory = episode.observations
         if self.angle_layout is not None:
             # θ unwrapped along the episode, so that the Δθ targets are continuous; brought
@@ -356,7 +310,7 @@ class PiPILCO(BaseAlgorithm):
     def _random_actor(self) -> Actor:
         """Uniformly random actions for one episode, each held ``random_action_hold`` steps."""
         space = cast(gym.spaces.Box, self.action_space)
-        return random_actor(space, self.random_action_hold, self._np_rng)
+        return random_actor(space, self.settings.random_action_hold, self._np_rng)
 
     def _policy_action(self, obs: np.ndarray) -> np.ndarray:
         with torch.no_grad():
@@ -381,16 +335,16 @@ class PiPILCO(BaseAlgorithm):
             raise RuntimeError("call learn() first: the model has no data or no env")
         dynamics = partial(gp_moment_match, self.dynamics.moment_params())
         cost: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] = self.cost.expected_cost
-        if exploration and self.cost_exploration != 0.0:
-            cost = partial(self.cost.exploring_cost, b=self.cost_exploration)
+        if exploration and self.settings.cost_exploration != 0.0:
+            cost = partial(self.cost.exploring_cost, b=self.settings.cost_exploration)
         means, covs, costs = rollout(
             self.init_mean,
             self.init_cov,
             self.policy.moment_match,
             dynamics,
-            horizon or self.horizon,
+            horizon or self.settings.horizon,
             cost,
-            self.checkpoint,
+            self.settings.checkpoint,
             self.angle_layout,
         )
         assert costs is not None
@@ -408,10 +362,10 @@ class PiPILCO(BaseAlgorithm):
         """Optimise from the current policy, then from ``policy_restarts`` fresh random
         initialisations (drawn around all data so far); keep the best predicted return."""
         result = self._lbfgs_policy()
-        if self.policy_restarts < 1:
+        if self.settings.policy_restarts < 1:
             return result
         tried = [result["best_loss"]]
-        for _ in range(self.policy_restarts):
+        for _ in range(self.settings.policy_restarts):
             kept = [p.detach().clone() for p in self.policy.parameters()]
             self._initialise_policy()
             other = self._lbfgs_policy()
@@ -433,7 +387,7 @@ class PiPILCO(BaseAlgorithm):
         return minimise_lbfgs(
             lambda: self.predict_trajectory(exploration=True)[2].sum(),
             list(self.policy.parameters()),
-            self.policy_iterations,
+            self.settings.policy_iterations,
             on_nonfinite=lambda why: self.logger.log(
                 f"PiPILCO: non-finite policy objective ({why}); kept the best"
             ),
@@ -475,11 +429,11 @@ class PiPILCO(BaseAlgorithm):
         while keep_going and self.num_timesteps < total_timesteps:
             callback.on_rollout_start()
             info: dict[str, Any] = {}
-            if self.n_episodes < self.n_random_episodes:
+            if self.n_episodes < self.settings.n_random_episodes:
                 stats, keep_going = self._run_episode(callback, self._random_actor())
             else:
                 info["gp"] = self.dynamics.fit(
-                    self.inputs, self.targets, iterations=self.gp_iterations
+                    self.inputs, self.targets, iterations=self.settings.gp_iterations
                 )
                 if not self._policy_initialised:
                     self._initialise_policy()

@@ -19,6 +19,7 @@ from safetensors.torch import load as load_tensors
 from safetensors.torch import save as save_tensors
 
 from pi_pilco.common import pi_units_of, units_mismatch
+from pi_pilco.settings import PILCOSettings
 
 if TYPE_CHECKING:
     from stable_baselines3.common.type_aliases import GymEnv
@@ -32,23 +33,10 @@ SETTINGS = "pi_pilco.json"
 TENSORS = "tensors.safetensors"
 T = TypeVar("T", bound="PiPILCO")
 
-_HYPERPARAMETERS = (
-    "horizon",
-    "action_repeat",
-    "episode_steps",
-    "n_random_episodes",
-    "random_action_hold",
-    "cost_exploration",
-    "policy_iterations",
-    "gp_iterations",
-    "sparse_threshold",
-    "num_inducing",
-    "initial_state_samples",
-    "checkpoint",
-    "angle_observations",
-    "policy_restarts",
-    "seed",
-)
+#: the ``hyperparameters`` of a file: the settings and the seed
+_HYPERPARAMETERS = (*PILCOSettings.names(), "seed")
+#: settings that files of the first release held beside ``hyperparameters``
+_TOP_LEVEL_SETTINGS = ("cost_target", "cost_weight")
 
 
 _SPACES = ("observation_space", "action_space")
@@ -81,7 +69,7 @@ def save_model(model: PiPILCO, path: str | Path) -> None:
         "format_version": FORMAT_VERSION,
         "policy_class": type(model.policy).__name__,
         "policy_kwargs": model.policy_kwargs,
-        "hyperparameters": {k: getattr(model, k) for k in _HYPERPARAMETERS},
+        "hyperparameters": {**model.settings.to_dict(), "seed": model.seed},
         "observation_space": _box(model.observation_space),  # type: ignore[arg-type]
         "action_space": _box(model.action_space),  # type: ignore[arg-type]
         "pi_units": model.pi_units,
@@ -92,9 +80,6 @@ def save_model(model: PiPILCO, path: str | Path) -> None:
         # so that training goes on where it stopped instead of replaying the random streams
         "rng_state": model._np_rng.bit_generator.state,
         "history": model.history,
-        # user overrides of the cost; otherwise the env's own is read when one is attached
-        "cost_target": None if model.cost_target is None else model.cost_target.tolist(),
-        "cost_weight": None if model.cost_weight is None else model.cost_weight.tolist(),
     }
     tensors = {f"policy.{k}": v.detach().contiguous() for k, v in model.policy.state_dict().items()}
     tensors["data.inputs"] = torch.as_tensor(model.inputs, dtype=torch.float64)
@@ -226,14 +211,15 @@ def load_model(
     saved_hyper = settings["hyperparameters"]
     if not isinstance(saved_hyper, dict) or set(saved_hyper) - set(_HYPERPARAMETERS):
         raise ModelFileError(f"{path}: field 'hyperparameters' is not valid: {saved_hyper!r}")
+    for key in _TOP_LEVEL_SETTINGS:
+        if key in settings:
+            saved_hyper = {key: settings[key], **saved_hyper}
     saved_spaces = {kind: _box_of(settings[kind], kind, path) for kind in _SPACES}
     try:
         model = cls(
             policy=policy_class,  # type: ignore[arg-type]
             env=env,
             policy_kwargs=settings["policy_kwargs"],
-            cost_target=settings.get("cost_target"),
-            cost_weight=settings.get("cost_weight"),
             _init_setup_model=False,
             **{**saved_hyper, **kwargs},
         )

@@ -1,7 +1,10 @@
 """SB3 contract tests for PiPILCO, in the shape of sb3-contrib's, plus its faults."""
 
+import dataclasses
+import inspect
 import json
 import zipfile
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -12,7 +15,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 
 import pi_mdp
-from pi_pilco import ModelFileError, PiPILCO
+from pi_pilco import ModelFileError, PILCOSettings, PiPILCO
 from pi_pilco.moments import saturating_cost
 
 FAST = dict(
@@ -297,6 +300,61 @@ def test_load_names_what_is_wrong_in_a_damaged_file(tmp_path):
             PiPILCO.load(path)
 
 
+def test_the_constructor_takes_each_setting_with_its_default():
+    # PiPILCO's keyword arguments build the settings: the same names and defaults
+    params = inspect.signature(PiPILCO.__init__).parameters
+    for field in dataclasses.fields(PILCOSettings):
+        assert field.name in params, field.name
+        assert params[field.name].default == field.default, field.name
+
+
+def test_settings_are_validated_and_read_and_written_as_attributes():
+    model = small_model(pendulum(), random_action_hold=3, cost_exploration=-1)
+    assert model.settings == PILCOSettings(
+        **{**FAST, "random_action_hold": 3, "cost_exploration": -1.0}
+    )
+    assert model.random_action_hold == 3 and model.cost_exploration == -1.0
+    model.episode_steps = 20  # a validated new settings object
+    assert model.settings.episode_steps == 20 and model.control_steps == 20
+    with pytest.raises(ValueError, match="episode_steps must be a positive multiple of"):
+        model.episode_steps = 3
+    assert model.settings.episode_steps == 20
+    with pytest.raises(AttributeError, match="horizn"):
+        _ = model.horizn
+    # plain data that JSON round-trips
+    settings = PILCOSettings(
+        cost_target=np.zeros(3), cost_weight=np.eye(3), angle_observations=[[0, 1]]
+    )
+    assert settings.angle_observations == ((0, 1),) and settings.cost_weight[1] == (0, 1, 0)
+    assert PILCOSettings.from_dict(json.loads(json.dumps(settings.to_dict()))) == settings
+
+
+def test_model_files_of_the_first_release_load(tmp_path):
+    """Files written before the settings dataclass keep cost_target and cost_weight beside the
+    hyperparameters; they load with the same settings."""
+    env = gym.make("Pendulum-v1")
+    target, weight = [1.0, 0.0, 0.0], np.diag([4.0, 4.0, 0.0])
+    model = small_model(env, cost_target=target, cost_weight=weight).learn(STEPS)
+    model.save(tmp_path / "new.zip")
+
+    def old_layout(s):
+        for key in ("cost_target", "cost_weight"):
+            s[key] = s["hyperparameters"].pop(key)
+
+    old = _resave(tmp_path, tmp_path / "new.zip", "old.zip", old_layout)
+    for path in (tmp_path / "new.zip", old):
+        loaded = PiPILCO.load(path, env=env)
+        assert loaded.settings == model.settings
+        obs = np.array([0.3, -0.9, 1.0])
+        np.testing.assert_array_equal(loaded.predict(obs)[0], model.predict(obs)[0])
+    # and a committed study cell, written by that release
+    cell = Path(__file__).resolve().parents[1] / "benchmarks/results/paper/cells"
+    path = cell / "pendulum-pilco-natural-seed0" / "model.zip"
+    if path.exists():
+        loaded = PiPILCO.load(path)
+        assert loaded.settings.horizon == 40 and loaded.settings.action_repeat == 2
+
+
 def test_a_custom_policy_class_loads_through_custom_objects(tmp_path):
     from pi_pilco import RBFPolicy
 
@@ -545,7 +603,7 @@ def test_angle_observations_run_and_round_trip(tmp_path, pi):
     assert actions.shape == (20, 1)
     model.save(tmp_path / "cart")
     for loaded in (PiPILCO.load(tmp_path / "cart.zip"), PiPILCO.load(tmp_path / "cart", env=env)):
-        assert loaded.angle_observations == [(1, 2)]
+        assert loaded.angle_observations == ((1, 2),)
         assert loaded.targets.shape == (15, 4)
         np.testing.assert_array_equal(loaded.predict(probe)[0], actions)
     loaded = PiPILCO.load(tmp_path / "cart.zip", env=env)
@@ -601,4 +659,4 @@ def test_save_load_keeps_angles_and_restarts(tmp_path):
     loaded = PiPILCO.load(tmp_path / "m.zip")
     assert loaded.policy_restarts == 2
     assert loaded.random_action_hold == 2 and loaded.cost_exploration == -0.2
-    assert loaded.angle_observations == [(1, 2)]
+    assert loaded.angle_observations == ((1, 2),)

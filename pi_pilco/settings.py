@@ -1,0 +1,162 @@
+"""The settings of :class:`~pi_pilco.PiPILCO`: one dataclass that documents, validates and
+serialises them.
+
+``PiPILCO(...)`` takes each setting as a keyword argument (Stable-Baselines3 style) and builds a
+:class:`PILCOSettings` from them; the model keeps it as ``model.settings`` and also reads each
+setting as an attribute (``model.horizon``). Model files store :meth:`PILCOSettings.to_dict`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from pi_pilco.angles import angle_pairs
+
+__all__ = ["PILCOSettings"]
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _as_floats(name: str, value: Any) -> Any:
+    """``value`` as nested tuples of floats (JSON data, hashable), or None."""
+    if value is None:
+        return None
+    try:
+        array = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name} must be an array of numbers, got {value!r}") from err
+    nested = array.tolist()
+    if array.ndim == 0:
+        return nested
+    if array.ndim == 1:
+        return tuple(nested)
+    return tuple(tuple(row) for row in nested)
+
+
+@dataclass(frozen=True)
+class PILCOSettings:
+    """The algorithm settings of :class:`~pi_pilco.PiPILCO`, checked when made: a bad value
+    raises a ValueError naming the setting and the value.
+
+    :param horizon: prediction horizon H in model steps.
+    :param action_repeat: env steps per model step (the action is held; PILCO's control
+        interval is ``action_repeat * env dt``).
+    :param episode_steps: env steps per real training episode, a multiple of
+        ``action_repeat`` (None: ``horizon * action_repeat``).
+    :param n_random_episodes: episodes with uniformly random actions before the first fit.
+    :param random_action_hold: model steps each random action is held (1: a new uniform draw
+        every model step). Held actions excite slow modes that i.i.d. draws average out (on
+        the cart-pole, forces held 0.3 s swing the pole over the top where forces redrawn every
+        0.1 s barely move it).
+    :param policy_iterations: L-BFGS iterations of each policy optimisation.
+    :param gp_iterations: L-BFGS iterations of each GP hyperparameter fit.
+    :param sparse_threshold: above this many data points the GP uses inducing points.
+    :param num_inducing: number of inducing points of the sparse GP.
+    :param cost_target: target natural observation of the saturating cost (None: the env's
+        ``reward_target``).
+    :param cost_weight: its weight matrix W in natural units (None: the env's
+        ``reward_weight``).
+    :param cost_exploration: weight ``b`` of the cost's predicted standard deviation in the
+        policy objective, ``E[c] + b·std[c]`` per step (MATLAB PILCO's ``cost.expl``; Deisenroth
+        suggests ``b = -0.2``). Negative values favour predicted states whose cost is uncertain
+        (a state distribution spread across the cost's edge), an exploration bonus; 0 is the
+        plain expected cost. Predicted returns are logged without it.
+    :param initial_state_samples: resets sampled to estimate the initial state distribution.
+    :param checkpoint: recompute rollout steps in the backward pass (memory O(one step)).
+    :param angle_observations: ``(cos index, sin index)`` of each angle held in the observation
+        as a cosine-sine pair, or None. With it the model state holds θ itself (unwrapped along
+        episodes; the GP predicts Δθ) and is augmented with ``(sin θ, cos θ)`` by exact moment
+        matching for the GP inputs, the policy inputs and the cost (MATLAB PILCO's ``gTrig``,
+        see :mod:`pi_pilco.angles`). The policy still acts on observations. None: the model
+        state is the observation.
+    :param policy_restarts: after optimising the current policy, optimise this many fresh
+        random initialisations too (drawn around all data so far) and keep the policy of the
+        best predicted return. Fresh starts get the optimisation out of local optima that warm
+        starts keep it in (e.g. a cart-pole policy whose lengthscale for the angle grew so large
+        that it ignores the angle); each costs one more optimisation.
+    """
+
+    horizon: int = 40
+    action_repeat: int = 1
+    episode_steps: int | None = None
+    n_random_episodes: int = 1
+    random_action_hold: int = 1
+    policy_iterations: int = 100
+    gp_iterations: int = 100
+    sparse_threshold: int = 1000
+    num_inducing: int = 300
+    cost_target: tuple[float, ...] | None = None
+    cost_weight: tuple[tuple[float, ...], ...] | None = None
+    cost_exploration: float = 0.0
+    initial_state_samples: int = 200
+    checkpoint: bool = False
+    angle_observations: tuple[tuple[int, int], ...] | None = None
+    policy_restarts: int = 0
+
+    def __post_init__(self) -> None:
+        for name in (
+            "horizon",
+            "action_repeat",
+            "random_action_hold",
+            "policy_iterations",
+            "gp_iterations",
+            "initial_state_samples",
+            "sparse_threshold",
+            "num_inducing",
+        ):
+            value = getattr(self, name)
+            if not _is_int(value) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if not _is_int(self.n_random_episodes) or self.n_random_episodes < 1:
+            raise ValueError(
+                f"n_random_episodes must be an integer >= 1 (the GP needs data), got "
+                f"{self.n_random_episodes!r}"
+            )
+        steps, repeat = self.episode_steps, self.action_repeat
+        if steps is not None and (not _is_int(steps) or steps < repeat or steps % repeat):
+            raise ValueError(
+                f"episode_steps must be a positive multiple of action_repeat={repeat}, "
+                f"got {steps!r}"
+            )
+        if not _is_int(self.policy_restarts) or self.policy_restarts < 0:
+            raise ValueError(
+                f"policy_restarts must be an integer >= 0, got {self.policy_restarts!r}"
+            )
+        b = self.cost_exploration
+        if isinstance(b, bool) or not isinstance(b, int | float) or not math.isfinite(b):
+            raise ValueError(f"cost_exploration must be a finite number, got {b!r}")
+        # normalised to plain data: floats, tuples (hashable and JSON-ready)
+        set_ = object.__setattr__
+        set_(self, "cost_exploration", float(b))
+        set_(self, "checkpoint", bool(self.checkpoint))
+        set_(self, "cost_target", _as_floats("cost_target", self.cost_target))
+        set_(self, "cost_weight", _as_floats("cost_weight", self.cost_weight))
+        pairs = self.angle_observations
+        set_(self, "angle_observations", None if pairs is None else tuple(angle_pairs(pairs)))
+
+    @classmethod
+    def names(cls) -> tuple[str, ...]:
+        """The settings' names, in the order of the fields."""
+        return tuple(f.name for f in dataclasses.fields(cls))
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> PILCOSettings:
+        """The settings named in ``values`` (others at their defaults); keys that are not
+        settings are ignored, so that a constructor's ``locals()`` can be passed."""
+        return cls(**{k: values[k] for k in cls.names() if k in values})
+
+    def to_dict(self) -> dict[str, Any]:
+        """The settings as JSON data (tuples become lists when dumped)."""
+        return dataclasses.asdict(self)
+
+    def replace(self, **changes: Any) -> PILCOSettings:
+        """A copy with ``changes``, validated anew."""
+        return dataclasses.replace(self, **changes)
