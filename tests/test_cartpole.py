@@ -345,3 +345,53 @@ def test_pi_trajectory_invariant_under_g_and_l_scaled_together(joint_damping, at
     np.testing.assert_allclose(a, b, atol=atol)
     c = pi_rollout({"pole_length": 1.0, "g": 4.905}, np.array([0.1, 2.5, -0.1414, 0.2121]))
     assert np.abs(a - c).max() > 0.05  # changing √(g/l) changes the Π dynamics
+
+
+# --------------------------------------------------------------------------- the pole's radius
+
+# the nominal trajectory of the code before the pole_radius option (60 steps of 10 sin(0.3 t) N
+# from reset(seed=0)), as float.hex: the default must stay bit for bit
+NOMINAL_TRAJECTORY_END = [
+    "-0x1.2cc3151a38740p-2",
+    "-0x1.c89907e1f0421p-1",
+    "-0x1.cf4da0682b1a5p-2",
+    "-0x1.5fd2008913ba6p+1",
+    "-0x1.613b1fe09bbc0p+2",
+]
+
+
+def _pole(env):
+    geom = env.model.geom("pole_1").id
+    return float(env.model.geom_size[geom][0]), env.model.body_inertia[pole_id(env)].copy()
+
+
+@pytest.mark.parametrize("kwargs", [{}, {"pole_radius": 0.045}])
+def test_default_and_fixed_radius_are_bit_for_bit_the_old_physics_at_the_nominal_context(kwargs):
+    env = gym.make(ID, **kwargs).unwrapped
+    env.reset(seed=0)
+    for t in range(60):
+        env.step(np.array([10 * np.sin(0.3 * t)], dtype=np.float32))
+    assert [float(v).hex() for v in env._obs64()] == NOMINAL_TRAJECTORY_END
+
+
+def test_default_radius_scales_with_the_length_so_the_inertia_scales_like_m_l2():
+    nominal_radius, nominal_inertia = _pole(ContextualCartpoleEnv())
+    assert nominal_radius == pytest.approx(0.045)
+    radius, inertia = _pole(ContextualCartpoleEnv(context={"pole_length": 2.0}))
+    assert radius == pytest.approx(0.09)  # geometric similarity: 0.045 l
+    np.testing.assert_allclose(inertia, 4.0 * nominal_inertia, rtol=1e-12)  # ∝ m l², all axes
+
+
+def test_fixed_radius_option_holds_the_radius_and_changes_the_inertia():
+    fixed = gym.make(ID, pole_radius=0.045, context={"pole_length": 2.0}).unwrapped
+    radius, inertia = _pole(fixed)
+    assert radius == pytest.approx(0.045)
+    _, scaled = _pole(ContextualCartpoleEnv(context={"pole_length": 2.0}))
+    # half the scaled radius: the axial inertia (∝ m r² for a slender capsule) is about a
+    # quarter, and the transverse one no longer 4 times the nominal (r is a fifth length)
+    assert inertia[2] == pytest.approx(scaled[2] / 4.0, rel=0.01)
+    assert abs(inertia[0] / scaled[0] - 1.0) > 0.03
+    fixed.set_context(pole_length=0.5)
+    assert _pole(fixed)[0] == pytest.approx(0.045)
+    with pytest.raises(ValueError, match=r"pole_radius must be a finite number > 0, got -1\.0"):
+        ContextualCartpoleEnv(pole_radius=-1.0)

@@ -1,7 +1,11 @@
 """Contextual cart-pole swing-up: dm_control's suite cart-pole (MuJoCo) with settable physics.
 
 The context (pole mass, pole length, cart mass, gravity) is written into dm_control's
-``cartpole.xml`` as realworldrl_suite does it, and the model is recompiled when it changes.
+``cartpole.xml`` (explicit geom masses, the pole's ``fromto``, the gravity), and the model is
+recompiled when it changes. The pole's radius scales with its length (geometric similarity:
+the pole's inertia stays exactly ``∝ pole_mass * pole_length²``, so no hidden length enters
+and the Π-dynamics are exact); ``pole_radius=`` holds it fixed instead, as realworldrl_suite's
+cart-pole does when it changes the pole length.
 The env steps the MuJoCo model directly instead of wrapping the dm_control task with shimmy,
 because the observation, reward, start distribution and context are all ours: a dm_env wrapper
 would only add per-step overhead and a second observation/reward to keep out of the way.
@@ -33,6 +37,7 @@ __all__ = ["ContextualCartpoleEnv", "cartpole_xml", "observation_from_qpos_qvel"
 MAX_FORCE = 10.0  # N: the XML motor has gear 10 and ctrlrange [-1, 1]
 DT = 0.05  # s, control step (5 physics steps of the XML's 0.01 s)
 POLE_RADIUS_RATIO = 0.045  # pole radius / pole length (dm_control: 0.045 m for a 1 m pole)
+NOMINAL_POLE_RADIUS = 0.045  # m, dm_control's pole radius (at its 1 m pole)
 
 
 @lru_cache(maxsize=1)
@@ -42,21 +47,28 @@ def _base_model() -> tuple[bytes, dict[str, bytes]]:
 
 
 def cartpole_xml(
-    pole_mass: float, pole_length: float, cart_mass: float, g: float
+    pole_mass: float,
+    pole_length: float,
+    cart_mass: float,
+    g: float,
+    pole_radius: float | None = None,
 ) -> tuple[str, dict[str, bytes]]:
     """dm_control's ``cartpole.xml`` rewritten for a context, with its assets.
 
-    The pole geom gets an explicit ``fromto`` (its length), ``size`` (radius
-    ``POLE_RADIUS_RATIO * pole_length``, so the pole stays self-similar and its inertia is
-    exactly ``∝ pole_mass * pole_length²``: a fixed radius would be a hidden fifth length) and
+    The pole geom gets an explicit ``fromto`` (its length), ``size`` (its radius) and
     ``mass``; the cart geom an explicit ``mass``; ``<option>`` the gravity. An explicit geom
-    mass fixes the mass whatever the length. The skybox include is dropped: it is visual only
-    and costs ~0.1 s per compile.
+    mass fixes the mass whatever the length. By default the radius is
+    ``POLE_RADIUS_RATIO * pole_length`` (geometric similarity: the pole stays self-similar and
+    its inertia is exactly ``∝ pole_mass * pole_length²``, so the Π-dynamics are exact); a
+    fixed ``pole_radius`` is a fifth length outside the context (realworldrl_suite's choice),
+    which makes Π-equivariance under length changes approximate. The skybox include is
+    dropped: it is visual only and costs ~0.1 s per compile.
 
     :param pole_mass: pole mass (kg).
     :param pole_length: pole length (m).
     :param cart_mass: cart mass (kg).
     :param g: gravitational acceleration (m/s²).
+    :param pole_radius: a fixed pole radius (m), or None to scale it with the length.
     :return: the XML text and the assets dict for ``mujoco.MjModel.from_xml_string``.
     """
     xml, assets = _base_model()
@@ -71,7 +83,8 @@ def cartpole_xml(
         raise RuntimeError("dm_control's cartpole.xml lacks <option>, geom 'pole_1' or 'cart'")
     option.set("gravity", f"0 0 {-float(g)!r}")
     pole.set("fromto", f"0 0 0 0 0 {float(pole_length)!r}")
-    pole.set("size", repr(POLE_RADIUS_RATIO * float(pole_length)))
+    radius = POLE_RADIUS_RATIO * float(pole_length) if pole_radius is None else float(pole_radius)
+    pole.set("size", repr(radius))
     pole.set("mass", repr(float(pole_mass)))
     cart.set("mass", repr(float(cart_mass)))
     return ET.tostring(root, encoding="unicode"), assets
@@ -129,6 +142,12 @@ class ContextualCartpoleEnv(ContextualEnv):
     :param joint_damping: keep the XML's tiny joint damping (slider 5e-4 N·s/m, hinge
         2e-6 N·m·s). These are dimensional constants outside the context, so Π-equivariance
         (DESIGN §7) is exact only with ``joint_damping=False`` (else it holds to ~1e-4).
+    :param pole_radius: None (default): the pole's radius is ``0.045 * pole_length``
+        (geometric similarity, which keeps its inertia ``∝ pole_mass * pole_length²`` and the
+        Π-dynamics exact). A number holds the radius at that many metres whatever the length
+        (e.g. ``NOMINAL_POLE_RADIUS`` = 0.045, dm_control's pole and realworldrl_suite's
+        convention): a length outside the context, so Π-equivariance under pole-length changes
+        is then approximate.
     :param render_mode: unused (no rendering); accepted for Gymnasium compatibility.
     """
 
@@ -173,6 +192,7 @@ class ContextualCartpoleEnv(ContextualEnv):
         init_std: float = 0.1,
         cost_width: float = 0.5,
         joint_damping: bool = True,
+        pole_radius: float | None = None,
         render_mode: str | None = None,
     ) -> None:
         if start not in ("swingup", "uniform"):
@@ -181,6 +201,9 @@ class ContextualCartpoleEnv(ContextualEnv):
         self.init_std = _finite("init_std", init_std, allow_zero=True)
         self.cost_width = _finite("cost_width", cost_width, allow_zero=False)
         self.joint_damping = bool(joint_damping)
+        self.pole_radius = (
+            None if pole_radius is None else _finite("pole_radius", pole_radius, allow_zero=False)
+        )
         self.render_mode = render_mode
         self.action_space = spaces.Box(-MAX_FORCE, MAX_FORCE, shape=(1,), dtype=np.float32)
         high = np.array([np.inf, 1.0, 1.0, np.inf, np.inf], dtype=np.float32)
@@ -194,7 +217,9 @@ class ContextualCartpoleEnv(ContextualEnv):
         if self._built_for == self._context:
             return
         c = self._context
-        xml, assets = cartpole_xml(c["pole_mass"], c["pole_length"], c["cart_mass"], c["g"])
+        xml, assets = cartpole_xml(
+            c["pole_mass"], c["pole_length"], c["cart_mass"], c["g"], self.pole_radius
+        )
         model = mujoco.MjModel.from_xml_string(xml, assets)
         if not self.joint_damping:
             model.dof_damping[:] = 0.0
