@@ -57,17 +57,18 @@ def test_leading_dimensions_broadcast():
 
 
 def test_gaussian_moments_map_exactly():
-    """Φ_Π is diagonal linear: μ_Π = k μ, Σ_Π = diag(k) Σ diag(k) (checked by sampling)."""
+    """Φ_Π is diagonal linear: μ_Π = k μ, Σ_Π = diag(k) Σ diag(k) (checked by sampling), with
+    the k the physics fixes: cos and sin are pure numbers, θ̇ is measured in units of √(g/l)."""
     t = PiTransform(SPEC)
-    k = t.observation_scale(CTX)
+    k = np.array([1.0, 1.0, np.sqrt(CTX["l"] / CTX["g"])])
     rng = np.random.default_rng(2)
     a = rng.normal(size=(3, 3))
-    cov = a @ a.T
-    mu = rng.normal(size=3)
-    x = rng.multivariate_normal(mu, cov, size=200_000)
+    x = rng.multivariate_normal(rng.normal(size=3), a @ a.T, size=2000)
     x_pi = t.observation_to_pi(x, CTX)
-    np.testing.assert_allclose(x_pi.mean(0), k * mu, atol=0.02)
-    np.testing.assert_allclose(np.cov(x_pi.T), np.diag(k) @ cov @ np.diag(k), atol=0.03)
+    np.testing.assert_allclose(x_pi, x * k, rtol=1e-15, atol=0)  # diagonal linear
+    # so the moments of any sample map exactly, not only in expectation
+    np.testing.assert_allclose(x_pi.mean(0), k * x.mean(0), rtol=1e-12)
+    np.testing.assert_allclose(np.cov(x_pi.T), np.diag(k) @ np.cov(x.T) @ np.diag(k), rtol=1e-12)
 
 
 def test_gradients_flow_through_observation_and_context():
