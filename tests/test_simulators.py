@@ -124,3 +124,17 @@ def test_batched_evaluator_and_wrapped_env_take_the_same_pi_steps(env_id, contex
             # to rounding (the per-row scales are exp(E log c), the one-context ones powers)
             same_input = env.policy_step.action_from_pi(_pi_policy(inputs[t, row]))
             np.testing.assert_allclose(same_input, actions[t, row], rtol=1e-13, atol=0)
+
+
+def test_the_batched_reward_is_the_envs_reward_row_by_row():
+    """One definition of the reward: a W per row gives, row by row, the env's reward."""
+    from pi_mdp.envs.base import saturating_reward
+
+    sim = BatchCartpole([{}, {"pole_length": 0.5}], n_episodes=3, seed=0)
+    sim.reset()
+    obs = sim.observe() + np.random.default_rng(0).normal(scale=0.3, size=(6, 5))
+    rewards = sim.reward(obs)
+    for row in range(6):
+        env = gym.make("pi_mdp/CartpoleSwingup-v0", context=sim.contexts[row // 3]).unwrapped
+        assert rewards[row] == env.reward_from_observation(obs[row])
+        assert rewards[row] == saturating_reward(obs[row], env.reward_target, env.reward_weight)
