@@ -26,8 +26,15 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
-__all__ = ["AngleLayout", "angle_pairs", "initial_state_distribution"]
+__all__ = [
+    "AngleLayout",
+    "angle_pairs",
+    "initial_state",
+    "initial_state_distribution",
+    "model_states",
+]
 
 
 def angle_pairs(pairs: Sequence[Sequence[int]]) -> list[tuple[int, int]]:
@@ -154,3 +161,39 @@ def initial_state_distribution(
     z[:, list(layout.angle_state)] = theta
     D = layout.state_dim
     return z.mean(0), np.cov(z.T).reshape(D, D)
+
+
+def initial_state(
+    samples: np.ndarray, layout: AngleLayout | None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The model's Gaussian initial state (float64, a 1e-8 jitter on the covariance) from
+    sampled initial observations: their mean and covariance, in state units with ``layout``
+    (:func:`initial_state_distribution`).
+
+    :param samples: observations ``(N, D_o)`` (as the env gives them, float32 or float64).
+    :param layout: where the angles are, or None (the state is the observation).
+    """
+    if layout is not None:
+        mean_z, cov_z = initial_state_distribution(samples, layout)
+        mean = torch.as_tensor(mean_z, dtype=torch.float64)
+        cov = torch.as_tensor(cov_z, dtype=torch.float64)
+    else:
+        mean = torch.as_tensor(samples.mean(0), dtype=torch.float64)
+        D = len(mean)
+        cov = torch.as_tensor(np.cov(samples.T).reshape(D, D), dtype=torch.float64)
+    return mean, cov + 1e-8 * torch.eye(len(mean), dtype=torch.float64)
+
+
+def model_states(
+    trajectory: np.ndarray, layout: AngleLayout | None, init_mean: torch.Tensor | None
+) -> np.ndarray:
+    """The model states of one episode's observations ``(T, D_o)``: the observations
+    themselves, or with ``layout`` each θ unwrapped along the episode (so that the Δθ targets
+    are continuous) and brought near the predicted start ``init_mean`` (for the plots).
+    """
+    if layout is None:
+        return trajectory
+    reference = None
+    if init_mean is not None:
+        reference = init_mean.numpy()[list(layout.angle_state)]
+    return layout.states_of(trajectory, reference)

@@ -16,6 +16,7 @@ from pi_pilco.moments.cost import saturating_cost
 
 __all__ = [
     "EnvCost",
+    "check_angle_scale",
     "check_spaces",
     "env_cost",
     "pi_units_of",
@@ -182,3 +183,18 @@ def env_cost(
             f"got {weight_t.tolist()} with eigenvalues {eigenvalues.tolist()}"
         )
     return EnvCost(target_t, weight_t, to_natural, transform, context)
+
+
+def check_angle_scale(cost: EnvCost, pairs: tuple[tuple[int, int], ...]) -> None:
+    """Refuse ``(cos, sin)`` observation pairs that model units rescale: Π units scale them by
+    1 (they are dimensionless), any other scale would break cos² + sin² = 1.
+
+    :raises ValueError: naming the pairs and their scales.
+    """
+    idx = [i for pair in pairs for i in pair]
+    if not torch.allclose(cost.to_natural[idx], torch.ones(len(idx), dtype=DTYPE)):
+        raise ValueError(
+            f"angle_observations {pairs}: these observations are scaled by "
+            f"{cost.to_natural[idx].tolist()} in model units; a (cos, sin) pair must be "
+            "dimensionless"
+        )

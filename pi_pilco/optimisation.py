@@ -1,4 +1,5 @@
-"""L-BFGS that survives non-finite objectives: PILCO's policy search.
+"""PILCO's policy search: L-BFGS that survives non-finite objectives, and restarts from fresh
+random initialisations.
 
 A line search can overshoot to parameters where the predicted moments overflow (a
 lengthscale of e^-100, say). Instead of ending the optimisation there, the best parameters
@@ -15,7 +16,7 @@ from typing import Any
 
 import torch
 
-__all__ = ["MAX_NONFINITE_RESTARTS", "minimise_lbfgs"]
+__all__ = ["MAX_NONFINITE_RESTARTS", "minimise_lbfgs", "minimise_with_restarts"]
 
 #: non-finite objectives tolerated in one optimisation before it stops (each one restarts
 #: L-BFGS from the best parameters with the evaluations left)
@@ -92,3 +93,41 @@ def minimise_lbfgs(
         "nonfinite": nonfinite,
         "best_loss": best[0],
     }
+
+
+def minimise_with_restarts(
+    minimise: Callable[[], dict[str, Any]],
+    params: Sequence[torch.Tensor],
+    reinitialise: Callable[[], None],
+    restarts: int,
+) -> dict[str, Any]:
+    """Minimise from the current parameters, then from ``restarts`` fresh initialisations;
+    keep the parameters of the lowest loss.
+
+    :param minimise: optimises ``params`` in place and returns :func:`minimise_lbfgs`'s dict.
+    :param params: the parameters (restored in place when a restart does worse).
+    :param reinitialise: draws fresh parameters in place.
+    :param restarts: fresh initialisations to try.
+    :return: the best result, with ``seconds`` and ``nonfinite`` summed over all runs and
+        (with restarts) ``restart_losses``: the best loss of each run, the first one's first.
+    """
+    result = minimise()
+    if restarts < 1:
+        return result
+    tried = [result["best_loss"]]
+    for _ in range(restarts):
+        kept = [p.detach().clone() for p in params]
+        reinitialise()
+        other = minimise()
+        tried.append(other["best_loss"])
+        seconds = result["seconds"] + other["seconds"]
+        nonfinite = result["nonfinite"] + other["nonfinite"]
+        if other["best_loss"] < result["best_loss"]:
+            result = other
+        else:
+            with torch.no_grad():
+                for p, k in zip(params, kept, strict=True):
+                    p.copy_(k)
+        result = {**result, "seconds": seconds, "nonfinite": nonfinite}
+    result["restart_losses"] = tried
+    return result

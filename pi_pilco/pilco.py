@@ -7,7 +7,6 @@ cost is evaluated in natural units through Φ_Π⁻¹ (Π-PILCO); on a natural e
 
 from __future__ import annotations
 
-import inspect
 from collections.abc import Callable, Sequence
 from functools import partial
 from pathlib import Path
@@ -23,24 +22,30 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import VecEnv
 
-from pi_pilco.angles import AngleLayout, initial_state_distribution
-from pi_pilco.common import EnvCost, check_spaces, env_cost, pi_units_of, units_mismatch
+from pi_pilco.angles import AngleLayout, initial_state, model_states
+from pi_pilco.common import (
+    EnvCost,
+    check_angle_scale,
+    check_spaces,
+    env_cost,
+    pi_units_of,
+    units_mismatch,
+)
 from pi_pilco.diagnostics import log_iteration
 from pi_pilco.gp import GPDynamicsModel
 from pi_pilco.moments import gp_moment_match, rollout
-from pi_pilco.optimisation import minimise_lbfgs
-from pi_pilco.policies import LinearPolicy, PILCOPolicy, RBFPolicy
+from pi_pilco.optimisation import minimise_lbfgs, minimise_with_restarts
+from pi_pilco.policies import LinearPolicy, PILCOPolicy, RBFPolicy, make_policy
 from pi_pilco.rollouts import Actor, random_actor, run_episode, sample_resets
-from pi_pilco.settings import PILCOSettings
+from pi_pilco.settings import PILCOSettings, SettingsAttributes
 
 __all__ = ["PiPILCO"]
 
 DTYPE = torch.float64
-_SETTINGS = frozenset(PILCOSettings.names())
 SelfPiPILCO = TypeVar("SelfPiPILCO", bound="PiPILCO")
 
 
-class PiPILCO(BaseAlgorithm):
+class PiPILCO(SettingsAttributes, BaseAlgorithm):
     """PILCO: probabilistic inference for learning control, with GPyTorch dynamics.
 
     The loop of ``learn``: ``n_random_episodes`` episodes with random actions, then per
@@ -137,21 +142,6 @@ class PiPILCO(BaseAlgorithm):
         if _init_setup_model:
             self._setup_model()
 
-    # ------------------------------------------------------------------ settings
-
-    def __getattr__(self, name: str) -> Any:
-        # only called when normal lookup fails: the settings, read as attributes
-        settings = self.__dict__.get("settings")
-        if settings is not None and name in _SETTINGS:
-            return getattr(settings, name)
-        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
-
-    def __setattr__(self, name: str, value: Any) -> None:
-        if name in _SETTINGS:  # a new, validated settings object
-            self.settings = self.settings.replace(**{name: value})
-        else:
-            super().__setattr__(name, value)
-
     # ------------------------------------------------------------------ setup
 
     @property
@@ -163,19 +153,10 @@ class PiPILCO(BaseAlgorithm):
         self.set_random_seed(self.seed)
         assert self.observation_space is not None and self.action_space is not None
         check_spaces(self.observation_space, self.action_space)
-        known = set(inspect.signature(self.policy_class).parameters) - {
-            "observation_space",
-            "action_space",
-        }
-        unknown = sorted(set(self.policy_kwargs) - known)
-        if unknown:
-            raise ValueError(
-                f"policy_kwargs {unknown} are not parameters of {self.policy_class.__name__}; "
-                f"valid: {sorted(known)}"
-            )
-        self.policy = self.policy_class(  # type: ignore[assignment]
-            self.observation_space, self.action_space, **self.policy_kwargs
-        )
+        policy_class = cast(type[PILCOPolicy], self.policy_class)
+        obs_box = cast(gym.spaces.Box, self.observation_space)
+        act_box = cast(gym.spaces.Box, self.action_space)
+        self.policy = make_policy(policy_class, obs_box, act_box, self.policy_kwargs)
         obs_dim = self.policy.obs_dim
         act_dim = self.policy.action_dim
         self.angle_layout = (
@@ -215,15 +196,7 @@ class PiPILCO(BaseAlgorithm):
             self.env, self.policy.obs_dim, self.settings.cost_target, self.settings.cost_weight
         )
         if self.angle_layout is not None:
-            # a (cos, sin) pair must reach the model as it is: Π units scale it by 1 (it is
-            # dimensionless), any other scale would break cos² + sin² = 1
-            idx = [i for pair in self.angle_layout.pairs for i in pair]
-            if not torch.allclose(self.cost.to_natural[idx], torch.ones(len(idx), dtype=DTYPE)):
-                raise ValueError(
-                    f"angle_observations {self.angle_layout.pairs}: these observations are "
-                    f"scaled by {self.cost.to_natural[idx].tolist()} in model units; a "
-                    "(cos, sin) pair must be dimensionless"
-                )
+            check_angle_scale(self.cost, self.angle_layout.pairs)
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         """Attach a new env; its cost and Π transform are re-read, and again at the start of
@@ -271,31 +244,14 @@ class PiPILCO(BaseAlgorithm):
 
     def _estimate_initial_state(self, env: VecEnv) -> None:
         samples = sample_resets(env, self.settings.initial_state_samples)
-        if self.angle_layout is not None:
-            mean_z, cov_z = initial_state_distribution(samples, self.angle_layout)
-            mean = torch.as_tensor(mean_z, dtype=DTYPE)
-            cov = torch.as_tensor(cov_z, dtype=DTYPE)
-        else:
-            mean = torch.as_tensor(samples.mean(0), dtype=DTYPE)
-            cov = torch.as_tensor(np.cov(samples.T).reshape(len(mean), len(mean)), dtype=DTYPE)
-        self.init_mean = mean
-        self.init_cov = cov + 1e-8 * torch.eye(len(mean), dtype=DTYPE)
+        self.init_mean, self.init_cov = initial_state(samples, self.angle_layout)
 
     def _run_episode(self, callback: BaseCallback, act: Actor) -> tuple[dict[str, float], bool]:
         """One real episode; adds its transitions to the data. Returns stats, keep-going flag."""
         episode = run_episode(self, callback, act, self.settings.action_repeat, self.control_steps)
-        trajectory = episode.observations
-        if self.angle_layout is not None:
-            # θ unwrapped along the episode, so that the Δθ targets are continuous; brought
-            # near the predicted start for the plots
-            reference = None
-            if self.init_mean is not None:
-                reference = self.init_mean.numpy()[list(self.angle_layout.angle_state)]
-            states = self.angle_layout.states_of(trajectory, reference)
-        else:
-            states = trajectory
+        states = model_states(episode.observations, self.angle_layout, self.init_mean)
         if len(episode.actions):
-            pairs = np.hstack([trajectory[:-1], episode.actions])
+            pairs = np.hstack([episode.observations[:-1], episode.actions])
             self.inputs = np.concatenate([self.inputs, pairs])
             self.targets = np.concatenate([self.targets, states[1:] - states[:-1]])
         self.n_episodes += 1
@@ -361,26 +317,9 @@ class PiPILCO(BaseAlgorithm):
     def _optimise_policy(self) -> dict[str, Any]:
         """Optimise from the current policy, then from ``policy_restarts`` fresh random
         initialisations (drawn around all data so far); keep the best predicted return."""
-        result = self._lbfgs_policy()
-        if self.settings.policy_restarts < 1:
-            return result
-        tried = [result["best_loss"]]
-        for _ in range(self.settings.policy_restarts):
-            kept = [p.detach().clone() for p in self.policy.parameters()]
-            self._initialise_policy()
-            other = self._lbfgs_policy()
-            tried.append(other["best_loss"])
-            seconds = result["seconds"] + other["seconds"]
-            nonfinite = result["nonfinite"] + other["nonfinite"]
-            if other["best_loss"] < result["best_loss"]:
-                result = other
-            else:
-                with torch.no_grad():
-                    for p, k in zip(self.policy.parameters(), kept, strict=True):
-                        p.copy_(k)
-            result = {**result, "seconds": seconds, "nonfinite": nonfinite}
-        result["restart_losses"] = tried
-        return result
+        params = list(self.policy.parameters())
+        restarts = self.settings.policy_restarts
+        return minimise_with_restarts(self._lbfgs_policy, params, self._initialise_policy, restarts)
 
     def _lbfgs_policy(self) -> dict[str, Any]:
         """L-BFGS on the predicted return; a NaN/inf objective restores the best parameters."""

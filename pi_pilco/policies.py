@@ -8,6 +8,7 @@ Policies work in whatever units the env's observations are in: Π units on a
 
 from __future__ import annotations
 
+import inspect
 from typing import Any
 
 import numpy as np
@@ -19,7 +20,7 @@ from torch import nn
 from pi_pilco.moments.gp0 import GPMomentParams, gp_moment_match
 from pi_pilco.moments.policy import squashed_moments
 
-__all__ = ["LinearPolicy", "PILCOPolicy", "RBFPolicy"]
+__all__ = ["LinearPolicy", "PILCOPolicy", "RBFPolicy", "make_policy"]
 
 DTYPE = torch.float64
 
@@ -174,3 +175,24 @@ class LinearPolicy(PILCOPolicy):
             )
             self.A.copy_(gains / std)
             self.b.copy_(-(self.A @ mean))
+
+
+def make_policy(
+    policy_class: type[PILCOPolicy],
+    observation_space: spaces.Box,
+    action_space: spaces.Box,
+    policy_kwargs: dict[str, Any],
+) -> PILCOPolicy:
+    """``policy_class(observation_space, action_space, **policy_kwargs)``.
+
+    :raises ValueError: naming the keyword arguments that are not parameters of the class,
+        and the valid ones.
+    """
+    known = set(inspect.signature(policy_class).parameters) - {"observation_space", "action_space"}
+    unknown = sorted(set(policy_kwargs) - known)
+    if unknown:
+        raise ValueError(
+            f"policy_kwargs {unknown} are not parameters of {policy_class.__name__}; "
+            f"valid: {sorted(known)}"
+        )
+    return policy_class(observation_space, action_space, **policy_kwargs)

@@ -18,7 +18,7 @@ import numpy as np
 
 from pi_pilco.angles import angle_pairs
 
-__all__ = ["PILCOSettings"]
+__all__ = ["PILCOSettings", "SettingsAttributes"]
 
 
 def _is_int(value: Any) -> bool:
@@ -160,3 +160,27 @@ class PILCOSettings:
     def replace(self, **changes: Any) -> PILCOSettings:
         """A copy with ``changes``, validated anew."""
         return dataclasses.replace(self, **changes)
+
+
+class SettingsAttributes:
+    """Mixin that reads and writes the fields of ``self.settings`` (a :class:`PILCOSettings`)
+    as attributes, as SB3 algorithms expose their hyperparameters: ``model.horizon``, and
+    ``model.horizon = 20`` makes a new, validated settings object."""
+
+    settings: PILCOSettings
+
+    def __getattr__(self, name: str) -> Any:
+        # only called when normal lookup fails
+        settings = self.__dict__.get("settings")
+        if settings is not None and name in _NAMES:
+            return getattr(settings, name)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name in _NAMES:
+            self.settings = self.settings.replace(**{name: value})
+        else:
+            super().__setattr__(name, value)
+
+
+_NAMES = frozenset(PILCOSettings.names())
