@@ -93,9 +93,10 @@ class PiMDPWrapper(
 
     :param env: the env to wrap (natural units).
     :param units: its units, if it does not declare them.
-    :param context: where to read the context from (a mapping, or a callable returning one)
-        for an env that does not report it; for an env with ``get_context()`` it must agree
-        with what the env reports.
+    :param context: where to read the context from, for an env that does not report it: a
+        mapping, a callable with no argument, or a callable of the unwrapped env returning
+        one (re-read at every reset, and the one that stays right in ``gym.make(env.spec)``);
+        for an env with ``get_context()`` it must agree with what the env reports.
     :param context_groups_in_observation: append the context's own dimensionless groups (e.g.
         cart_mass/pole_mass) to the observation.
     :param context_on_step: re-read the context at every step, not only at reset.
