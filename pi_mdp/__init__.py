@@ -14,6 +14,7 @@ os.environ.setdefault("MUJOCO_GL", "disable")
 
 from pi_mdp.buckingham import BuckinghamError, PiBasis, PiGroup, buckingham
 from pi_mdp.envs import register_envs
+from pi_mdp.estimation import ContextEstimator
 from pi_mdp.policy_step import PiPolicyStep
 from pi_mdp.transform import PiTransform, UnitSpec
 from pi_mdp.units import Dimension, UnitError, dimension
@@ -23,6 +24,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "BuckinghamError",
+    "ContextEstimator",
     "Dimension",
     "PiBasis",
     "PiGroup",

@@ -11,6 +11,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import RecordConstructorArgs
 
+from pi_mdp.estimation import ContextEstimator, estimator_diagnostics
 from pi_mdp.policy_step import PiPolicyStep
 from pi_mdp.transform import PiTransform, UnitSpec
 
@@ -100,6 +101,14 @@ class PiMDPWrapper(
     :param context_groups_in_observation: append the context's own dimensionless groups (e.g.
         cart_mass/pole_mass) to the observation.
     :param context_on_step: re-read the context at every step, not only at reset.
+    :param context_estimator: a :class:`~pi_mdp.estimation.ContextEstimator` for an env whose
+        context is not measured: the wrapper then never reads the env's context. At every
+        reset the estimator restarts from ``context_prior``; after every step it is updated
+        with the natural transition, and its estimate maps the next observation and action.
+        ``info["context"]`` holds the estimate used for that step's action (and
+        ``info["context_estimation"]`` the estimator's diagnostics, if it has any).
+    :param context_prior: the estimator's prior at every reset (default: the estimator's
+        estimate at construction, e.g. the context its model was trained at).
     """
 
     def __init__(
@@ -109,8 +118,23 @@ class PiMDPWrapper(
         context: ContextSource | None = None,
         context_groups_in_observation: bool = False,
         context_on_step: bool = False,
+        context_estimator: ContextEstimator | None = None,
+        context_prior: Mapping[str, float] | None = None,
     ) -> None:
         gym.Wrapper.__init__(self, env)
+        if context_estimator is not None:
+            if not isinstance(context_estimator, ContextEstimator):
+                raise TypeError(
+                    f"context_estimator must have reset(prior), update(observation, action, "
+                    f"next_observation) and context; got {context_estimator!r}"
+                )
+            if context is not None or context_on_step:
+                raise ValueError(
+                    "PiMDPWrapper: context_estimator replaces context= and context_on_step "
+                    "(the context is estimated, not read); pass one or the other"
+                )
+        elif context_prior is not None:
+            raise ValueError("PiMDPWrapper: context_prior is the prior of a context_estimator")
         if units is None:
             units = env.unwrapped.metadata.get("units")
             if units is None:
@@ -130,6 +154,8 @@ class PiMDPWrapper(
             context=context,
             context_groups_in_observation=context_groups_in_observation,
             context_on_step=context_on_step,
+            context_estimator=context_estimator,
+            context_prior=context_prior,
         )
         self._natural_obs_space = _box_1d(
             env.observation_space, "observation", len(spec.observation)
@@ -138,6 +164,12 @@ class PiMDPWrapper(
         self._context_source = context
         self.context_groups_in_observation = context_groups_in_observation
         self.context_on_step = context_on_step
+        self.context_estimator = context_estimator
+        self._prior: dict[str, float] | None = None
+        if context_estimator is not None:
+            prior = context_estimator.context if context_prior is None else context_prior
+            self._prior = self._checked_context(prior, "context_prior")
+        self._last_natural_obs: np.ndarray | None = None
         self._set_context(self._read_context())
 
         k_act = np.asarray(self.transform.action_scale(self.context))
@@ -163,7 +195,22 @@ class PiMDPWrapper(
 
     # ------------------------------------------------------------------ context
 
+    def _checked_context(self, raw: Mapping[str, Any], what: str) -> dict[str, float]:
+        names = self.transform.context_names
+        missing = [n for n in names if n not in raw]
+        unknown = sorted(set(raw) - set(names))
+        if missing or unknown:
+            raise ValueError(
+                f"PiMDPWrapper: {what} must name the context variables {names}; missing "
+                f"{missing}, unknown {unknown}"
+            )
+        context = {n: float(raw[n]) for n in names}
+        self.transform.context_vector(context)  # validates: finite, positive where needed
+        return context
+
     def _read_context(self) -> dict[str, float]:
+        if self._prior is not None:
+            return dict(self._prior)  # estimated: the env's own context is never read
         names = self.transform.context_names
         source = self._context_source
         inner = self.env.unwrapped
@@ -236,6 +283,9 @@ class PiMDPWrapper(
         """Reset the env, re-read the context and return the Π observation."""
         obs, info = self.env.reset(seed=seed, options=options)
         self._set_context(self._read_context())
+        if self.context_estimator is not None:
+            self.context_estimator.reset(dict(self.context))
+        self._last_natural_obs = np.asarray(obs)
         info = {**info, "context": dict(self.context), "natural_observation": obs}
         return self.observation_to_pi(obs), info
 
@@ -252,9 +302,21 @@ class PiMDPWrapper(
             raise ValueError(f"action contains NaN or inf: {action.tolist()}")
         natural_action = self.action_from_pi(action)
         obs, reward, terminated, truncated, info = self.env.step(natural_action)
-        if self.context_on_step:
-            self._set_context(self._read_context())
         info = {**info, "natural_action": natural_action, "natural_observation": obs}
+        if self.context_estimator is not None:
+            if self._last_natural_obs is None:
+                raise RuntimeError("PiMDPWrapper: call reset() before step()")
+            info["context"] = dict(self.context)  # the estimate this step's action used
+            estimate = self.context_estimator.update(
+                self._last_natural_obs, natural_action, np.asarray(obs)
+            )
+            self._set_context(self._checked_context(estimate, "the estimator's context"))
+            diagnostics = estimator_diagnostics(self.context_estimator)
+            if diagnostics:
+                info["context_estimation"] = diagnostics
+        elif self.context_on_step:
+            self._set_context(self._read_context())
+        self._last_natural_obs = np.asarray(obs)
         return self.observation_to_pi(obs), reward, terminated, truncated, info
 
 

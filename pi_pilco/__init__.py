@@ -1,5 +1,10 @@
 """PILCO and Π-PILCO with GPyTorch dynamics on Stable-Baselines3's ``BaseAlgorithm`` API."""
 
+from pi_pilco.context_estimation import (
+    GPContextEstimator,
+    collect_pi_transitions,
+    fit_pi_dynamics,
+)
 from pi_pilco.gp import GPDynamicsModel, GPFitError
 from pi_pilco.pilco import PiPILCO
 from pi_pilco.policies import LinearPolicy, PILCOPolicy, RBFPolicy
@@ -7,6 +12,7 @@ from pi_pilco.serialization import ModelFileError
 from pi_pilco.settings import PILCOSettings
 
 __all__ = [
+    "GPContextEstimator",
     "GPDynamicsModel",
     "GPFitError",
     "LinearPolicy",
@@ -15,4 +21,6 @@ __all__ = [
     "PILCOSettings",
     "PiPILCO",
     "RBFPolicy",
+    "collect_pi_transitions",
+    "fit_pi_dynamics",
 ]

@@ -1,0 +1,243 @@
+"""Online context estimation: pi_mdp.ContextEstimator, the wrapper's use of it, and
+pi_pilco.GPContextEstimator (recovery of the pendulum's identifiable scales, identifiability,
+bad input)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import pi_mdp
+from pi_pilco import GPContextEstimator, PiPILCO, collect_pi_transitions, fit_pi_dynamics
+
+NOMINAL = {"m": 1.0, "l": 1.0, "g": 10.0}
+
+
+@pytest.fixture(scope="module")
+def pendulum_gp() -> tuple[object, pi_mdp.PiTransform]:
+    """A Π-GP of the pendulum fitted on random-torque episodes at the nominal context."""
+    env = pi_mdp.PiMDPWrapper(gym.make("pi_mdp/Pendulum-v0", context=NOMINAL))
+    inputs, targets = collect_pi_transitions(env, n_episodes=3, steps=100, seed=0)
+    return fit_pi_dynamics(inputs, targets, iterations=60), env.transform
+
+
+def natural_transitions(context: Mapping[str, float], steps: int, seed: int) -> list[tuple]:
+    """Natural (obs, action, next obs) under uniformly random torques at ``context``."""
+    env = gym.make("pi_mdp/Pendulum-v0", context=dict(context))
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)
+    out = []
+    for _ in range(steps):
+        action = rng.uniform(-2.0, 2.0, size=1).astype(np.float32)
+        nxt, *_ = env.step(action)
+        out.append((obs, action, nxt))
+        obs = nxt
+    return out
+
+
+def scales(context: Mapping[str, float]) -> tuple[float, float]:
+    """The pendulum's identifiable scales: time √(l/g) and torque m·g·l."""
+    return float(np.sqrt(context["l"] / context["g"])), context["m"] * context["g"] * context["l"]
+
+
+@pytest.mark.parametrize("truth", [(0.7, 1.3), (1.4, 0.6), (1.25, 1.25)])
+def test_recovers_time_and_torque_scale_within_5_percent(pendulum_gp, truth):
+    gp, transform = pendulum_gp
+    context = {"m": truth[0], "l": truth[1], "g": 10.0}
+    est = GPContextEstimator(
+        gp,
+        estimate=("m", "l"),
+        fixed={"g": 10.0},
+        transform=transform,
+        training_context=NOMINAL,
+        window=60,
+    )
+    est.reset(NOMINAL)
+    for obs, action, nxt in natural_transitions(context, 120, seed=7):
+        est.update(obs, action, nxt)
+    (t_hat, m_hat), (t_true, m_true) = scales(est.context), scales(context)
+    assert abs(t_hat / t_true - 1) < 0.05
+    assert abs(m_hat / m_true - 1) < 0.05
+    assert est.context["g"] == 10.0  # fixed
+
+
+def test_time_scaling_is_what_makes_the_estimate_right(pendulum_gp):
+    """Without scaling the increments to the candidate's Π-step (dt·√(g/l) changes with l),
+    the estimate of a long pendulum is off by far more than 5 %."""
+    gp, transform = pendulum_gp
+    context = {"m": 1.4, "l": 0.6, "g": 10.0}
+    est = GPContextEstimator(
+        gp,
+        estimate=("m", "l"),
+        fixed={"g": 10.0},
+        transform=transform,
+        training_context=NOMINAL,
+        window=60,
+        time_scaling=False,
+    )
+    for obs, action, nxt in natural_transitions(context, 60, seed=7):
+        est.update(obs, action, nxt)
+    assert abs(scales(est.context)[1] / scales(context)[1] - 1) > 0.2
+
+
+def test_contexts_with_equal_phi_have_equal_likelihood(pendulum_gp):
+    """√(l/g) and m·g·l decide Φ_Π: (1, 1, 10) and (0.25, 2, 20) are one Π-system."""
+    gp, transform = pendulum_gp
+    est = GPContextEstimator(
+        gp, estimate=("m", "l", "g"), transform=transform, training_context=NOMINAL
+    )
+    for obs, action, nxt in natural_transitions({"m": 0.8, "l": 1.2, "g": 10.0}, 20, seed=3):
+        est.update(obs, action, nxt)
+    one = est.log_likelihood(torch.log(torch.tensor([1.0, 1.0, 10.0], dtype=torch.float64)))
+    same = est.log_likelihood(torch.log(torch.tensor([0.25, 2.0, 20.0], dtype=torch.float64)))
+    other = est.log_likelihood(torch.log(torch.tensor([1.0, 2.0, 10.0], dtype=torch.float64)))
+    # equal in exact arithmetic; the GP's latent variance near its data (α² − kᵀK⁻¹k, ~1e-10
+    # of α²) carries the rounding of the inputs at ~1e-6 relative
+    assert float(same) == pytest.approx(float(one), rel=1e-5)
+    assert abs(float(other) - float(one)) > 1.0  # a different Π-system is distinguishable
+
+
+class HoldPrior:
+    """An estimator that never moves from its prior."""
+
+    def __init__(self, prior: Mapping[str, float]) -> None:
+        self._context = dict(prior)
+        self.updates = 0
+
+    def reset(self, prior: Mapping[str, float]) -> None:
+        self._context = dict(prior)
+
+    def update(self, observation, action, next_observation) -> dict[str, float]:
+        self.updates += 1
+        return dict(self._context)
+
+    @property
+    def context(self) -> dict[str, float]:
+        return dict(self._context)
+
+
+def test_wrapper_with_true_prior_and_no_update_acts_as_measured():
+    context = {"m": 1.3, "l": 0.7, "g": 10.0}
+    measured = pi_mdp.PiMDPWrapper(gym.make("pi_mdp/Pendulum-v0", context=context))
+    estimator = HoldPrior(context)
+    estimated = pi_mdp.PiMDPWrapper(
+        gym.make("pi_mdp/Pendulum-v0", context=context), context_estimator=estimator
+    )
+    a, info_a = measured.reset(seed=5)
+    b, info_b = estimated.reset(seed=5)
+    np.testing.assert_array_equal(a, b)
+    assert info_b["context"] == info_a["context"]
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        action = rng.uniform(-1.0, 1.0, size=1)
+        a, ra, *_, ia = measured.step(action)
+        b, rb, *_, ib = estimated.step(action)
+        np.testing.assert_array_equal(a, b)
+        assert ra == rb and ib["context"] == context
+        np.testing.assert_array_equal(ia["natural_action"], ib["natural_action"])
+    assert estimator.updates == 30
+
+
+def test_wrapper_never_reads_the_env_context_with_an_estimator():
+    """The prior, not the env's (unmeasured) context, maps the first observation."""
+    env = gym.make("pi_mdp/Pendulum-v0", context={"m": 1.0, "l": 2.0, "g": 10.0})
+    wrapped = pi_mdp.PiMDPWrapper(env, context_estimator=HoldPrior(NOMINAL))
+    obs, info = wrapped.reset(seed=0)
+    assert info["context"] == NOMINAL
+    np.testing.assert_allclose(obs, info["natural_observation"] * [1.0, 1.0, np.sqrt(0.1)])
+
+
+def test_wrapper_refuses_estimator_with_context_or_wrong_object():
+    env = gym.make("pi_mdp/Pendulum-v0")
+    with pytest.raises(ValueError, match="context_estimator replaces context="):
+        pi_mdp.PiMDPWrapper(env, context=NOMINAL, context_estimator=HoldPrior(NOMINAL))
+    with pytest.raises(TypeError, match="context_estimator must have reset"):
+        pi_mdp.PiMDPWrapper(env, context_estimator=object())  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="context_prior is the prior of a context_estimator"):
+        pi_mdp.PiMDPWrapper(env, context_prior=NOMINAL)
+    with pytest.raises(ValueError, match=r"context_prior must name .* missing \['g'\]"):
+        pi_mdp.PiMDPWrapper(
+            env, context_estimator=HoldPrior(NOMINAL), context_prior={"m": 1.0, "l": 1.0}
+        )
+
+
+def test_estimator_refuses_a_natural_model():
+    model = PiPILCO("RBFPolicy", gym.make("pi_mdp/Pendulum-v0"), seed=0)
+    with pytest.raises(ValueError, match="trained on a natural env"):
+        GPContextEstimator(model, estimate=("m",))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"estimate": ("mass",)}, r"\['mass'\] are not context variables"),
+        ({"estimate": ("m",), "fixed": {"pole": 1.0}}, r"\['pole'\] are not context variables"),
+        ({"estimate": ("m", "l"), "fixed": {"l": 1.0}}, r"\['l'\] are both estimated and fixed"),
+        ({"estimate": ("m",), "window": 0}, "window must be an integer >= 1, got 0"),
+        ({"estimate": ("m",), "window": 2.5}, "window must be an integer >= 1, got 2.5"),
+        ({"estimate": ("m",), "window": True}, "window must be an integer >= 1, got True"),
+        ({"estimate": ()}, "names no context variable"),
+        ({"estimate": ("m",), "prior_std": 0.0}, "prior_std must be a positive number"),
+        ({"estimate": ("m",), "bounds": {"l": (0.5, 2.0)}}, "bounds for 'l', which is not"),
+        ({"estimate": ("m",), "bounds": {"m": (2.0, 1.0)}}, r"bounds\['m'\] must be 0 < low"),
+    ],
+)
+def test_estimator_bad_input(pendulum_gp, kwargs, message):
+    gp, transform = pendulum_gp
+    with pytest.raises(ValueError, match=message):
+        GPContextEstimator(gp, transform=transform, training_context=NOMINAL, **kwargs)
+
+
+def test_bare_gp_needs_transform_and_training_context(pendulum_gp):
+    gp, _ = pendulum_gp
+    with pytest.raises(ValueError, match="needs transform="):
+        GPContextEstimator(gp, estimate=("m",))
+
+
+def test_nonfinite_transitions_are_skipped_and_counted(pendulum_gp):
+    gp, transform = pendulum_gp
+    est = GPContextEstimator(gp, estimate=("m",), transform=transform, training_context=NOMINAL)
+    obs = np.array([1.0, 0.0, 0.0])
+    est.update(obs, np.array([np.nan]), obs)
+    est.update(obs, np.array([0.5]), np.array([1.0, 0.0, np.inf]))
+    assert est.diagnostics["skipped_nonfinite"] == 2
+    assert est.diagnostics["transitions"] == 0
+    assert est.context == NOMINAL
+
+
+def test_estimate_outside_bounds_is_clipped_and_flagged(pendulum_gp):
+    gp, transform = pendulum_gp
+    est = GPContextEstimator(
+        gp,
+        estimate=("m", "l"),
+        fixed={"g": 10.0},
+        transform=transform,
+        training_context=NOMINAL,
+        bounds={"m": (0.9, 1.1)},
+    )
+    for obs, action, nxt in natural_transitions({"m": 1.6, "l": 1.0, "g": 10.0}, 30, seed=1):
+        est.update(obs, action, nxt)
+    assert est.context["m"] == pytest.approx(1.1)
+    assert est.diagnostics["clipped"] is True
+
+
+def test_held_actions_make_one_transition(pendulum_gp):
+    """With transition_steps=2 two env steps with one action make one GP transition; a new
+    action inside the pair starts a new one."""
+    gp, transform = pendulum_gp
+    est = GPContextEstimator(
+        gp, estimate=("m",), transform=transform, training_context=NOMINAL, transition_steps=2
+    )
+    env = gym.make("pi_mdp/Pendulum-v0")
+    obs, _ = env.reset(seed=0)
+    for action in (0.5, 0.5, -1.0, 0.3, 0.3, 0.3):
+        nxt, *_ = env.step(np.array([action], dtype=np.float32))
+        est.update(obs, np.array([action]), nxt)
+        obs = nxt
+    # pairs: (0.5, 0.5) -> 1; -1.0 alone is dropped when 0.3 starts; (0.3, 0.3) -> 2; a lone
+    # 0.3 pends
+    assert est.diagnostics["transitions"] == 2
