@@ -87,7 +87,7 @@ class GPContextEstimator:
         estimate: Sequence[str],
         fixed: Mapping[str, float] | None = None,
         *,
-        window: int = 20,
+        window: int = 100,
         transform: PiTransform | Mapping[str, Any] | None = None,
         training_context: Mapping[str, float] | None = None,
         transition_steps: int | None = None,
