@@ -74,9 +74,9 @@ class GPContextEstimator:
         is clipped to it and flagged in :attr:`diagnostics` (default: a factor 10 around the
         prior).
     :param inducing_points: the likelihood uses a sparse (DTC) posterior on this many of the
-        GP's training inputs, with the GP's hyperparameters, when it has more (the latent
-        variance then costs ``m²`` per point instead of ``n²``); None: the exact posterior.
-    :param seed: seed of the inducing subset.
+        GP's training inputs (picked by pivoted Cholesky), with the GP's hyperparameters, when
+        it has more: the latent variance then costs ``m²`` per point instead of ``n²``. None
+        (default): the exact posterior.
     :raises ValueError: for a model trained on a natural env, an unfitted GP, names that are not
         context variables, a variable both estimated and fixed, a window < 1, or bad bounds.
     """
@@ -96,8 +96,7 @@ class GPContextEstimator:
         max_step: float = 0.25,
         time_scaling: bool = True,
         bounds: Mapping[str, tuple[float, float]] | None = None,
-        inducing_points: int | None = 64,
-        seed: int = 0,
+        inducing_points: int | None = None,
     ) -> None:
         self.layout: Any = None
         if isinstance(model, GPDynamicsModel):
@@ -128,7 +127,7 @@ class GPContextEstimator:
             raise ValueError("the GP dynamics model is not fitted: fit it on Π data first")
         self.transform = transform if isinstance(transform, PiTransform) else PiTransform(transform)
         self.dynamics = dynamics
-        self._posterior = _predictive_posterior(dynamics, inducing_points, seed)
+        self._posterior = _predictive_posterior(dynamics, inducing_points)
         # model error starts at 100 x the GP's noise: the GP is fitted to near-deterministic
         # data at one Π-step, the increments at another context deviate by more than that
         self._log_error0 = torch.log(100.0 * self._posterior.noise_variance)
@@ -375,15 +374,20 @@ class GPContextEstimator:
         self._context = {n: estimated.get(n, self._prior[n]) for n in self._names}
 
 
-def _predictive_posterior(dynamics: GPDynamicsModel, inducing_points: int | None, seed: int) -> Any:
-    """The GP's posterior, or its DTC approximation on a subset of its inputs."""
+def _predictive_posterior(dynamics: GPDynamicsModel, inducing_points: int | None) -> Any:
+    """The GP's posterior, or its DTC approximation on ``inducing_points`` of its inputs,
+    picked greedily by a pivoted Cholesky factorisation of the outputs' summed kernels
+    (each next point is the one the chosen ones explain worst)."""
     exact = dynamics.moment_params()
     if inducing_points is None or exact.sparse or exact.X.shape[0] <= inducing_points:
         return exact
+    from linear_operator.functions import pivoted_cholesky
+
     state = dynamics.get_state()
-    generator = torch.Generator().manual_seed(seed)
-    subset = torch.randperm(state["X"].shape[0], generator=generator)[:inducing_points]
-    state["inducing_points"] = state["X"][subset].clone()
+    x = state["X"]
+    kernels = se_kernel(x, x, state["lengthscales"], torch.ones_like(state["signal_variance"]))
+    _, pivots = pivoted_cholesky(kernels.sum(0), rank=inducing_points, return_pivots=True)
+    state["inducing_points"] = x[pivots[:inducing_points]].clone()
     return posterior(state, dynamics.inducing_jitter, "dtc")
 
 

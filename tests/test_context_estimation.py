@@ -92,12 +92,17 @@ def test_contexts_with_equal_phi_have_equal_likelihood(pendulum_gp):
     )
     for obs, action, nxt in natural_transitions({"m": 0.8, "l": 1.2, "g": 10.0}, 20, seed=3):
         est.update(obs, action, nxt)
-    one = est.log_likelihood(torch.log(torch.tensor([1.0, 1.0, 10.0], dtype=torch.float64)))
-    same = est.log_likelihood(torch.log(torch.tensor([0.25, 2.0, 20.0], dtype=torch.float64)))
-    other = est.log_likelihood(torch.log(torch.tensor([1.0, 2.0, 10.0], dtype=torch.float64)))
-    # equal in exact arithmetic; the GP's latent variance near its data (α² − kᵀK⁻¹k, ~1e-10
-    # of α²) carries the rounding of the inputs at ~1e-6 relative
-    assert float(same) == pytest.approx(float(one), rel=1e-5)
+    # a model-error variance well above the rounding of the GP's latent variance near its
+    # data (α² − kᵀK⁻¹k, ~1e-10 of α² there), so that equality is tested, not rounding
+    error = torch.log(torch.full((3,), 1e-4, dtype=torch.float64))
+
+    def log_likelihood(context: list[float]) -> torch.Tensor:
+        return est.log_likelihood(torch.log(torch.tensor(context, dtype=torch.float64)), error)
+
+    one = log_likelihood([1.0, 1.0, 10.0])
+    same = log_likelihood([0.25, 2.0, 20.0])
+    other = log_likelihood([1.0, 2.0, 10.0])
+    assert float(same) == pytest.approx(float(one), rel=1e-7)
     assert abs(float(other) - float(one)) > 1.0  # a different Π-system is distinguishable
 
 
