@@ -7,7 +7,7 @@ import os
 import platform
 import shlex
 import sys
-import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -53,20 +53,87 @@ def machine() -> dict[str, Any]:
     }
 
 
-def write_text_atomic(path: Path, text: str) -> None:
-    """Write text so that a reader never sees a half-written file (write, fsync, rename)."""
+#: suffix of the temporary file of an atomic write: ``.<name>.tmp-<pid>``
+TMP_MARK = ".tmp-"
+
+
+def temp_path(path: Path) -> Path:
+    """The temporary file an atomic write of ``path`` goes through: ``.<name>.tmp-<pid>``,
+    beside it (one rename away) and named so that :func:`remove_stale_temps` finds it."""
+    return path.parent / f".{path.name}{TMP_MARK}{os.getpid()}"
+
+
+def write_bytes_atomic(path: Path, data: bytes) -> None:
+    """Write bytes so that a reader never sees a half-written file (write, fsync, rename)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    tmp = temp_path(path)
     try:
-        with os.fdopen(fd, "w", newline="") as fh:
-            fh.write(text)
+        with open(tmp, "wb") as fh:
+            fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes files private; results are for everyone to read
         os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+    except OSError as err:
+        tmp.unlink(missing_ok=True)
+        if err.filename is None:  # fsync and write name no file: name the one written
+            raise OSError(err.errno, err.strerror or str(err), str(path)) from err
         raise
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write text atomically (see :func:`write_bytes_atomic`), UTF-8, newlines as given."""
+    write_bytes_atomic(path, text.encode())
+
+
+def _alive(pid: int, since: float) -> bool:
+    """Whether process ``pid`` runs and started before ``since`` (else the pid was reused)."""
+    if pid == os.getpid():
+        return True
+    if os.name != "posix":  # os.kill(pid, 0) would signal the process on Windows
+        return time.time() - since < 86_400
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    try:  # Linux: a process that started after the file was written is not its writer
+        with open(f"/proc/{pid}/stat") as fh:
+            ticks = int(fh.read().rpartition(")")[2].split()[19])  # field 22, starttime
+        with open("/proc/stat") as fh:
+            boot = next(int(line.split()[1]) for line in fh if line.startswith("btime"))
+        return boot + ticks / os.sysconf("SC_CLK_TCK") <= since + 1
+    except (OSError, ValueError, IndexError, StopIteration):
+        return True
+
+
+def remove_stale_temps(root: Path) -> list[Path]:
+    """Remove the temporary files (and report folders) of writes killed midway under
+    ``root``: those whose writer (the pid in the name) is gone. A live writer's are left.
+
+    :param root: a study folder.
+    :return: the files removed.
+    """
+    import shutil
+
+    removed = []
+    for tmp in sorted(root.rglob(f".*{TMP_MARK}*")):
+        pid = tmp.name.rpartition(TMP_MARK)[2]
+        if not pid.isdigit() or any(p in removed for p in tmp.parents):
+            continue
+        try:
+            if not _alive(int(pid), tmp.stat().st_mtime):
+                if tmp.is_dir():  # a report being written into its own folder
+                    shutil.rmtree(tmp)
+                else:
+                    tmp.unlink()
+                removed.append(tmp)
+        except FileNotFoundError:  # its writer renamed it meanwhile
+            continue
+    return removed
 
 
 def write_json_atomic(path: Path, data: Any) -> None:

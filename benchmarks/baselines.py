@@ -9,9 +9,9 @@ live in ``benchmarks/configs/{algo}_{system}.yaml``; see :func:`parse_config` fo
 from __future__ import annotations
 
 import inspect
+import io
 import json
 import math
-import os
 import re
 import time
 import warnings
@@ -33,15 +33,24 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from torch import nn
 
 import pi_mdp  # noqa: F401  (registers the envs)
-from benchmarks._io import command_line, machine, write_json_atomic
+from benchmarks._io import command_line, machine, write_bytes_atomic, write_json_atomic
 from benchmarks.grids import GRID_BOX
-from benchmarks.registry import CONFIG_DIR, POLE_KEYS, SB3_ALGOS, SB3_VARIANTS, SYSTEM_OF_ENV
+from benchmarks.policies import SB3_ZIP, load_policy, save_policy
+from benchmarks.registry import (
+    CONFIG_DIR,
+    POLE_KEYS,
+    SB3_ALGOS,
+    SB3_VARIANTS,
+    SYSTEM_OF_ENV,
+    load_yaml,
+)
 from pi_mdp import PiMDPWrapper
 
 __all__ = [
     "ALGOS",
     "VARIANTS",
     "ContextRandomization",
+    "check_values",
     "default_dr_box",
     "load_config",
     "load_sb3",
@@ -176,7 +185,7 @@ def load_config(algo: str, env_id: str) -> dict[str, Any]:
     path = CONFIG_DIR / f"{algo}_{SYSTEM_OF_ENV.get(env_id, env_id)}.yaml"
     if not path.exists():
         raise FileNotFoundError(f"no config {path.name} in {CONFIG_DIR}")
-    return dict(yaml.load(path.read_text(), Loader=_Loader))
+    return dict(load_yaml(path, _Loader) or {})
 
 
 def _policy_kwargs(raw: Any) -> dict[str, Any]:
@@ -254,6 +263,63 @@ def parse_config(
     return n_timesteps, str(config["policy"]), n_envs, kwargs
 
 
+def _type_error(key: str, value: Any, default: Any) -> str | None:
+    """Why ``value`` cannot stand where the SB3 default is ``default`` (None if it can).
+
+    YAML gives numbers, strings, booleans and lists; the default's type says which a
+    parameter takes (a float parameter takes an int, a string one such as ``ent_coef: auto``
+    also takes a number). Parameters whose default is None are left to the constructor.
+    """
+
+    def number(x: Any) -> bool:
+        return isinstance(x, int | float) and not isinstance(x, bool)
+
+    if default is None or default is inspect.Parameter.empty:
+        return None
+    if isinstance(default, bool):
+        return None if isinstance(value, bool) else "a boolean"
+    if isinstance(default, int):
+        if key == "train_freq" and isinstance(value, list | tuple):  # [4, "step"]
+            ok = len(value) == 2 and isinstance(value[0], int) and isinstance(value[1], str)
+            return None if ok else "an integer or [integer, 'step' | 'episode']"
+        return None if isinstance(value, int) and not isinstance(value, bool) else "an integer"
+    if isinstance(default, float):
+        return None if number(value) else "a number"
+    if isinstance(default, str):
+        return None if isinstance(value, str) or number(value) else "a string or a number"
+    return None
+
+
+def check_values(algo: str, env_id: str, config: Mapping[str, Any]) -> None:
+    """Check an SB3 config's values before anything is written, so that ``batch_size: abc``
+    fails when it is given, not when its cell starts training: each value against the type
+    of the SB3 parameter's default, then the model is built on the natural env (which
+    catches, e.g., an unknown ``ent_coef`` string).
+
+    :param algo: ``"sac"``, ``"td3"`` or ``"ppo"``.
+    :param env_id: the registered env the config is for.
+    :param config: the config (see :func:`parse_config`).
+    :raises ValueError: naming the key and the value.
+    """
+    _, policy, _, kwargs = parse_config(algo, config)
+    params = inspect.signature(ALGOS[algo].__init__).parameters
+    for key, value in kwargs.items():
+        if key in params and (want := _type_error(key, value, params[key].default)):
+            raise ValueError(f"{key}={value!r} must be {want}")
+    env = make_env(env_id, "natural", 0)
+    _, _, _, kwargs = parse_config(algo, config, n_actions=gym.spaces.flatdim(env.action_space))
+    if "buffer_size" in kwargs:  # the buffer is not what is checked: keep the check cheap
+        kwargs["buffer_size"] = 1
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            ALGOS[algo](policy, env, **{"verbose": 0, "device": "cpu", **kwargs})
+    except Exception as err:  # SB3 constructors fail in many ways on a bad value
+        raise ValueError(f"{ALGOS[algo].__name__} rejects it: {type(err).__name__}: {err}") from err
+    finally:
+        env.close()
+
+
 def train_sb3(
     algo: str,
     env_id: str,
@@ -264,7 +330,8 @@ def train_sb3(
     progress_bar: bool = False,
     dr_box: dict[str, tuple[float, float]] | None = None,
 ) -> BaseAlgorithm:
-    """Train one baseline; write ``model.zip``, ``tb/``, ``monitor_*.monitor.csv`` and
+    """Train one baseline; write ``policy.safetensors`` and ``policy.json`` (what evaluation
+    loads), SB3's ``sb3_model.zip`` (to resume training), ``tb/``, ``monitor_*.monitor.csv`` and
     ``train.json`` (last, atomically: its presence marks a finished run) into ``folder``.
 
     :param algo: ``"sac"``, ``"td3"`` or ``"ppo"``. :param env_id: a registered env id.
@@ -302,9 +369,12 @@ def train_sb3(
     start = time.perf_counter()
     model.learn(n_timesteps, tb_log_name=algo, progress_bar=progress_bar)
     wall = time.perf_counter() - start
-    tmp = folder / ".model.tmp.zip"
-    model.save(tmp)
-    os.replace(tmp, folder / "model.zip")
+    # the policy as safetensors + JSON (evaluation never unpickles), and SB3's own zip beside
+    # it for resuming training (pickles: not committed)
+    save_policy(model, algo, env_id, variant, config, folder)
+    buffer = io.BytesIO()
+    model.save(buffer)
+    write_bytes_atomic(folder / SB3_ZIP, buffer.getvalue())
     rewards = [ep["r"] for ep in model.ep_info_buffer or []]
     n_episodes = sum(len(e.get_episode_rewards()) for e in venv.envs if isinstance(e, Monitor))
     box = venv.envs[0].get_wrapper_attr("box") if variant == "dr" else None
@@ -332,8 +402,18 @@ def train_sb3(
     return model
 
 
-def load_sb3(algo: str, folder: Path) -> BaseAlgorithm:
-    """Load ``folder/model.zip`` (no env needed) for evaluation, on the CPU."""
+def load_sb3(algo: str, folder: Path, env: gym.Env[Any, Any] | None = None) -> BaseAlgorithm:
+    """Load a run's policy for evaluation, on the CPU, from ``policy.safetensors`` and
+    ``policy.json`` (nothing is unpickled; see :mod:`benchmarks.policies`).
+
+    :param algo: the algorithm the run must be of.
+    :param folder: the run folder.
+    :param env: an env with the run's spaces (default: made from ``policy.json``).
+    :raises ValueError: if the run is of another algorithm or its files do not fit.
+    """
     if algo not in ALGOS:
         raise ValueError(f"unknown algo {algo!r}; choose from {sorted(ALGOS)}")
-    return ALGOS[algo].load(Path(folder) / "model.zip", device="cpu")
+    model = load_policy(Path(folder), env)
+    if not isinstance(model, ALGOS[algo]):
+        raise ValueError(f"{folder} holds a {type(model).__name__} policy, not {algo}")
+    return model

@@ -22,7 +22,8 @@ def load_cell_policy(cell: Cell, folder: Path) -> tuple[Callable[..., Any], Any,
     """Batched policy, its Π transform (or None) and control interval, from a trained cell.
 
     :param cell: the cell (its algorithm, env and variant).
-    :param folder: the cell folder holding ``model.zip``.
+    :param folder: the cell folder (PILCO: ``model.zip``; SB3: ``policy.safetensors`` and
+        ``policy.json``).
     :raises ConfigError: if there is no model or it is not the cell's.
     """
     import gymnasium as gym
@@ -36,31 +37,51 @@ def load_cell_policy(cell: Cell, folder: Path) -> tuple[Callable[..., Any], Any,
     if cell.variant == "pi":
         transform = PiTransform(env.unwrapped.metadata["units"])
         env = pi_mdp.PiMDPWrapper(env)
-    path = folder / "model.zip"
     # the model must be the cell's: a natural model in a Π cell would be evaluated as a Π
     # policy without a word, so it is checked against the variant's env (units and spaces)
-    try:
-        if cell.algo == "pilco":
+    if cell.algo == "pilco":
+        path = folder / "model.zip"
+        try:
             from pi_pilco import PiPILCO
 
             model = PiPILCO.load(path, env=env)
-            return policy_fn_of(model), transform, model.action_repeat
-        from benchmarks.baselines import load_sb3
+        except FileNotFoundError:
+            raise ConfigError(f"{folder} holds no model.zip") from None
+        except Exception as err:  # the loader fails in many ways on a foreign file
+            raise ConfigError(
+                f"{path} is not a pilco model for {cell.env_id} ({cell.variant} variant): "
+                f"{type(err).__name__}: {err}"
+            ) from err
+        return policy_fn_of(model), transform, model.action_repeat
+    return policy_fn_of(_load_sb3_cell(cell, folder, env)), transform, 1
 
-        sb3 = load_sb3(cell.algo, folder)
-        for kind in ("observation_space", "action_space"):
-            if getattr(sb3, kind) != getattr(env, kind):
-                raise ValueError(
-                    f"its {kind} {getattr(sb3, kind)} is not the env's {getattr(env, kind)}"
-                )
-    except FileNotFoundError:
-        raise ConfigError(f"{folder} holds no model.zip") from None
-    except Exception as err:  # SB3 and PiPILCO loaders fail in many ways on a foreign file
+
+def _load_sb3_cell(cell: Cell, folder: Path, env: Any) -> Any:
+    """The SB3 policy of a cell from its safetensors + JSON files (never its pickles)."""
+    from benchmarks.baselines import load_sb3
+    from benchmarks.policies import POLICY_FILE, POLICY_META
+
+    meta_path = folder / POLICY_META
+    if not meta_path.exists() or not (folder / POLICY_FILE).exists():
+        if (folder / "model.zip").exists():
+            raise ConfigError(
+                f"{folder} holds only SB3's model.zip, a pickle that runs code when loaded: "
+                "if you trust it, convert it with `python -m benchmarks.policies "
+                f"{folder}`"
+            )
+        raise ConfigError(f"{folder} holds no {POLICY_FILE} and {POLICY_META}")
+    try:
+        meta = json.loads(meta_path.read_text())
+        mine = (cell.algo, cell.env_id, cell.variant)
+        theirs = (meta.get("algo"), meta.get("env_id"), meta.get("variant"))
+        if theirs != mine:
+            raise ValueError(f"it is a policy of {theirs}, not {mine}")
+        return load_sb3(cell.algo, folder, env)
+    except Exception as err:  # a foreign or truncated file fails in many ways
         raise ConfigError(
-            f"{path} is not a {cell.algo} model for {cell.env_id} ({cell.variant} variant): "
-            f"{type(err).__name__}: {err}"
+            f"{folder / POLICY_FILE} is not a {cell.algo} policy for {cell.env_id} "
+            f"({cell.variant} variant): {type(err).__name__}: {err}"
         ) from err
-    return policy_fn_of(sb3), transform, 1
 
 
 def evaluate_cell(cell: Cell, folder: Path, study: dict[str, Any]) -> dict[str, Any]:

@@ -163,7 +163,9 @@ def test_train_and_load(tmp_path, algo, env_id, variant):
         threads = torch.get_num_threads()
         torch.set_num_threads(1)
     assert threads == 1
-    assert (folder / "model.zip").is_file()
+    # the policy as safetensors + JSON for evaluation, SB3's zip beside it for resuming
+    assert (folder / "policy.safetensors").is_file() and (folder / "policy.json").is_file()
+    assert (folder / "sb3_model.zip").is_file() and not (folder / "model.zip").exists()
     assert any((folder / "tb").rglob("events.out.tfevents.*"))
     n_envs = TINY[algo].get("n_envs", 1)
     assert sorted(p.name for p in folder.glob("*.monitor.csv")) == [
