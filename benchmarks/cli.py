@@ -21,7 +21,15 @@ from typing import Any
 import yaml
 
 from benchmarks._io import command_line
-from benchmarks.registry import ALGOS, SYSTEMS, VARIANTS, ConfigError, check_choice, study_config
+from benchmarks.registry import (
+    ALGOS,
+    SYSTEMS,
+    VARIANTS,
+    ConfigError,
+    check_choice,
+    check_study,
+    study_config,
+)
 
 __all__ = ["main"]
 
@@ -37,8 +45,21 @@ def _set_pairs(pairs: list[str]) -> dict[str, Any]:
         parts = key.split(".")
         for part in parts[:-1]:
             node = node.setdefault(part, {})
-        node[parts[-1]] = yaml.safe_load(raw)
+        try:
+            node[parts[-1]] = yaml.safe_load(raw)
+        except yaml.YAMLError as err:
+            problem = getattr(err, "problem", None) or type(err).__name__
+            raise ConfigError(f"--set {pair!r}: the value is not valid YAML: {problem}") from None
     return out
+
+
+def _check_counts(args: argparse.Namespace, **minimum: int) -> None:
+    """Refuse an option below its minimum (``--episodes 0``, ``--seed -1``), naming it."""
+    for name, low in minimum.items():
+        value = getattr(args, name)
+        if value < low:
+            what = "a positive integer" if low == 1 else f"an integer >= {low}"
+            raise ConfigError(f"--{name} must be {what}, got {value}")
 
 
 def _progress(total: int, desc: str, initial: int = 0, unit: str = "cell") -> Any:
@@ -53,26 +74,15 @@ def _single_cell_study(args: argparse.Namespace) -> tuple[dict[str, Any], Any]:
     check_choice("algorithm", args.algo, ALGOS)
     check_choice("system", args.env, SYSTEMS)
     check_choice(f"{args.algo} variant", args.variant, VARIANTS[args.algo])
+    _check_counts(args, seed=0, episodes=1)
     study = {
         "systems": [args.env],
         "algos": {args.algo: {"variants": [args.variant], "seeds": [args.seed]}},
         "eval": {"n_episodes": args.episodes, "seed": 12345, "steps": 200, "grids": args.grids},
         "overrides": {args.algo: {args.env: _set_pairs(args.set)}} if args.set else {},
     }
-    study = study_config_from_dict(study)
+    study = check_study(study, "the command line")
     return study, Cell(args.env, args.algo, args.variant, args.seed)
-
-
-def study_config_from_dict(study: dict[str, Any]) -> dict[str, Any]:
-    """Validate an in-memory study config like a file one."""
-    import tempfile
-
-    with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as fh:
-        yaml.safe_dump(study, fh)
-    try:
-        return study_config(fh.name)
-    finally:
-        Path(fh.name).unlink()
 
 
 def cmd_train(args: argparse.Namespace) -> None:
@@ -91,6 +101,7 @@ def cmd_train(args: argparse.Namespace) -> None:
 def cmd_evaluate(args: argparse.Namespace) -> None:
     from benchmarks.sweep import Cell, evaluate_cell
 
+    _check_counts(args, episodes=1, seed=0)
     folder = Path(args.run)
     train = folder / "train.json"
     if not train.exists():
@@ -189,6 +200,15 @@ def cmd_reproduce(args: argparse.Namespace) -> None:
     path = write_report(root, command_line())
     print(f"summary: {path}")
     print(path.read_text())
+    # a cell is left unfinished only when another process holds it (any other failure
+    # raised): the report above then lacks it, which a zero exit status would hide
+    held = [c.key for c in cells if not cell_done(c, study, root)]
+    if held:
+        raise ConfigError(
+            f"the study in {root} is incomplete: {len(held)} cell(s) are being run by another "
+            f"process ({', '.join(held[:5])}{' ...' if len(held) > 5 else ''}); the report "
+            "covers the finished cells; run the same command again once that process ends"
+        )
 
 
 def cmd_oracle(args: argparse.Namespace) -> None:
@@ -341,6 +361,19 @@ def main(argv: list[str] | None = None) -> None:
         args.func(args)
     except ConfigError as err:
         raise SystemExit(f"pi-bench: error: {err}") from None
+    except OSError as err:
+        # a read-only folder, a full disk, a missing permission: one line naming the path
+        # (atomic writes leave the previous files in place, so the rerun resumes)
+        raise SystemExit(f"pi-bench: error: {_os_error(err)}") from None
+
+
+def _os_error(err: OSError) -> str:
+    """``cannot write <path>: <reason>`` for an OSError, naming its file(s)."""
+    reason = err.strerror or str(err) or type(err).__name__
+    paths = [p for p in (err.filename, err.filename2) if p is not None]
+    if not paths:
+        return f"{reason} ({type(err).__name__})"
+    return f"{' -> '.join(str(p) for p in paths)}: {reason}"
 
 
 if __name__ == "__main__":

@@ -143,7 +143,7 @@ def _run_ray(
     started_here = not ray.is_initialized()
     if started_here:
         if address is None:
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+            init_local_ray(workers)
         else:
             ray.init(address=address, log_to_driver=False)
     try:
@@ -166,6 +166,45 @@ def _run_ray(
     finally:
         if started_here:
             ray.shutdown()
+
+
+#: Ray's switch between a single-machine instance on the loopback address (its default on
+#: Windows and macOS) and one reachable by other nodes (its default on Linux)
+_RAY_CLUSTER_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+
+
+def init_local_ray(workers: int) -> None:
+    """Start a local Ray instance that listens on 127.0.0.1 only, without a dashboard.
+
+    On Linux Ray's head binds its servers (GCS, raylet, workers) to the machine's external
+    address, reachable from the network; ``ray.init(_node_ip_address="127.0.0.1")`` does
+    not help, as Ray resolves a loopback address to the external one. Ray's single-machine
+    mode (``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0``, its default on Windows and macOS) takes
+    the loopback address as the node's, and every server binds there. The setting is read
+    when ``ray`` is imported, so it is also set on the imported constant, and restored
+    after ``ray.init`` (the processes it started keep it).
+
+    :param workers: CPUs of the instance (cells run at once).
+    """
+    import ray
+    from ray._private import ray_constants
+
+    saved_env, saved_flag = os.environ.get(_RAY_CLUSTER_ENV), ray_constants.ENABLE_RAY_CLUSTER
+    os.environ[_RAY_CLUSTER_ENV] = "0"
+    ray_constants.ENABLE_RAY_CLUSTER = False
+    try:
+        ray.init(
+            num_cpus=workers,
+            include_dashboard=False,
+            log_to_driver=False,
+            _node_ip_address="127.0.0.1",
+        )
+    finally:
+        ray_constants.ENABLE_RAY_CLUSTER = saved_flag
+        if saved_env is None:
+            os.environ.pop(_RAY_CLUSTER_ENV, None)
+        else:
+            os.environ[_RAY_CLUSTER_ENV] = saved_env
 
 
 def _ray_cell(cell: Cell, study: dict[str, Any], root: str) -> str:

@@ -21,6 +21,8 @@ __all__ = [
     "ConfigError",
     "algo_config",
     "check_choice",
+    "check_study",
+    "load_yaml",
     "merge",
     "study_config",
 ]
@@ -53,10 +55,15 @@ class ConfigError(ValueError):
     """A config key or name that does not exist, reported before any work starts."""
 
 
-def check_choice(kind: str, value: str, choices: Any) -> str:
-    """Return ``value`` if it is one of ``choices``, else raise naming both."""
-    if value not in choices:
-        raise ConfigError(f"unknown {kind} {value!r}; choose from {sorted(choices)}")
+def check_choice(kind: str, value: str, choices: Any, where: str = "") -> str:
+    """Return ``value`` if it is one of ``choices``, else raise naming both.
+
+    :param where: the file and field, put before the message (``study.yaml: eval.grids``).
+    """
+    # a mapping or list where a name belongs (YAML indentation) is unhashable: same message
+    if not isinstance(value, str) or value not in choices:
+        prefix = f"{where}: " if where else ""
+        raise ConfigError(f"{prefix}unknown {kind} {value!r}; choose from {sorted(choices)}")
     return value
 
 
@@ -80,6 +87,21 @@ def merge(
     return out
 
 
+def load_yaml(path: Path, loader: type[yaml.SafeLoader] = yaml.SafeLoader) -> Any:
+    """A YAML file's data; a syntax error is a :class:`ConfigError` naming file and line.
+
+    :param path: the file.
+    :param loader: a safe loader class (the SB3 configs use one that reads ``1e-3``).
+    """
+    try:
+        return yaml.load(path.read_text(), Loader=loader)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f"{path}:{mark.line + 1}" if mark is not None else str(path)
+        problem = getattr(err, "problem", None) or str(err).splitlines()[0]
+        raise ConfigError(f"{where}: not valid YAML: {problem}") from None
+
+
 def algo_config(algo: str, system: str, override: dict[str, Any] | None = None) -> dict[str, Any]:
     """The YAML config ``configs/<algo>_<system>.yaml``, with ``override`` merged in."""
     check_choice("algorithm", algo, ALGOS)
@@ -89,7 +111,7 @@ def algo_config(algo: str, system: str, override: dict[str, Any] | None = None) 
         raise ConfigError(f"no config {path.name} for {algo} on {system}")
     name = f"{algo}_{system}"
     if algo == "pilco":
-        cfg = yaml.safe_load(path.read_text()) or {}
+        cfg = load_yaml(path) or {}
         # any PiPILCO parameter may be set in "model"; checked after the merge
         merged = merge(cfg, override or {}, name, frozenset({"model"}))
         _check_pilco(merged, path.name)
@@ -134,24 +156,56 @@ def study_config(
         path = CONFIG_DIR / f"study_{name_or_path}.yaml"
     if not path.exists():
         raise ConfigError(f"no study config {path}")
-    cfg = yaml.safe_load(path.read_text()) or {}
-    unknown = set(cfg) - STUDY_KEYS
-    if unknown:
-        raise ConfigError(
-            f"{path.name}: unknown key(s) {sorted(unknown)}; valid: {sorted(STUDY_KEYS)}"
-        )
+    cfg = load_yaml(path) or {}
+    if not isinstance(cfg, dict):
+        raise ConfigError(f"{path.name}: a study is a mapping of {sorted(STUDY_KEYS)}")
     if override:
         cfg = merge(cfg, override)
-    _check_study(cfg, path.name)
-    for algo, per_system in (cfg.get("overrides") or {}).items():
-        check_choice("algorithm", algo, ALGOS)
+    return check_study(cfg, path.name)
+
+
+def check_study(cfg: dict[str, Any], name: str) -> dict[str, Any]:
+    """Validate a study config (from a file or built in memory), with every override's values.
+
+    :param cfg: the study config.
+    :param name: where it comes from, for the messages (a file name, "the command line").
+    :return: ``cfg``.
+    :raises ConfigError: naming the field and the value.
+    """
+    unknown = set(cfg) - STUDY_KEYS
+    if unknown:
+        raise ConfigError(f"{name}: unknown key(s) {sorted(unknown)}; valid: {sorted(STUDY_KEYS)}")
+    _check_study(cfg, name)
+    overrides = cfg.get("overrides") or {}
+    if not isinstance(overrides, dict):
+        raise ConfigError(f"{name}: overrides must map algorithms to systems to overrides")
+    for algo, per_system in overrides.items():
+        check_choice("algorithm", algo, ALGOS, f"{name}: overrides")
         if not isinstance(per_system, dict):
-            raise ConfigError(f"{path.name}: overrides.{algo} must map systems to overrides")
+            raise ConfigError(f"{name}: overrides.{algo} must map systems to overrides")
         for system, over in per_system.items():
+            where = f"overrides.{algo}.{system}"
+            if not isinstance(over, dict):
+                raise ConfigError(f"{name}: {where} must be a mapping of config keys")
             merged = algo_config(algo, system, over)  # raises on unknown keys
             if algo == "pilco":
-                check_pilco_values(merged, f"overrides.pilco.{system}")
+                check_pilco_values(merged, where)
+            else:
+                check_sb3_values(algo, system, merged, where)
     return cfg
+
+
+def check_sb3_values(algo: str, system: str, cfg: dict[str, Any], name: str) -> None:
+    """Check an SB3 config's values (``batch_size: abc``) before anything is written.
+
+    :raises ConfigError: naming ``name``, the key and the value.
+    """
+    from benchmarks.baselines import check_values
+
+    try:
+        check_values(algo, SYSTEMS[system], cfg)
+    except ValueError as err:
+        raise ConfigError(f"{name}: {err}") from err
 
 
 def check_pilco_values(cfg: dict[str, Any], name: str) -> None:
@@ -195,18 +249,18 @@ def _check_study(cfg: dict[str, Any], name: str) -> None:
     if not isinstance(systems, list) or not systems:
         raise ConfigError(f"{name}: systems must be a non-empty list, got {systems!r}")
     for system in systems:
-        check_choice("system", system, SYSTEMS)
+        check_choice("system", system, SYSTEMS, f"{name}: systems")
     if not isinstance(algos, dict) or not algos:
         raise ConfigError(f"{name}: algos must map algorithms to variants and seeds")
     for algo, spec in algos.items():
-        check_choice("algorithm", algo, ALGOS)
+        check_choice("algorithm", algo, ALGOS, f"{name}: algos")
         if not isinstance(spec, dict) or set(spec) != {"variants", "seeds"}:
             got = sorted(spec) if isinstance(spec, dict) else spec
             raise ConfigError(f"{name}: algos.{algo} must hold variants and seeds, got {got!r}")
         if not isinstance(spec["variants"], list) or not spec["variants"]:
             raise ConfigError(f"{name}: algos.{algo}.variants must be a non-empty list")
         for variant in spec["variants"]:
-            check_choice(f"{algo} variant", variant, VARIANTS[algo])
+            check_choice(f"{algo} variant", variant, VARIANTS[algo], f"{name}: algos.{algo}")
         seeds = spec["seeds"]
         if (
             not isinstance(seeds, list)
@@ -233,7 +287,7 @@ def _check_study(cfg: dict[str, Any], name: str) -> None:
     if not isinstance(ev["grids"], list):
         raise ConfigError(f"{name}: eval.grids must be a list, got {ev['grids']!r}")
     for grid in ev["grids"]:
-        check_choice("grid", grid, GRIDS)
+        check_choice("grid", grid, GRIDS, f"{name}: eval.grids")
         for system in systems:
             try:  # the grid's contexts must lie in the env's valid range
                 make_grid(SYSTEMS[system], grid)

@@ -5,13 +5,16 @@ from __future__ import annotations
 import csv
 import io
 import json
+import os
+import shutil
+import sys
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from benchmarks._io import write_json_atomic, write_text_atomic
+from benchmarks._io import TMP_MARK, remove_stale_temps, write_json_atomic, write_text_atomic
 from benchmarks.locks import exclusive_lock
 from benchmarks.metrics import bootstrap_ci, controllable_area, controllable_area_curve
 from benchmarks.registry import SYSTEMS as SYSTEM_NAMES
@@ -31,8 +34,17 @@ _FIGURE_PATTERNS = (
 )
 
 
-def load_cells(root: Path) -> dict[Group, dict[int, dict[str, Any]]]:
-    """``{(system, algo, variant): {seed: {"train": ..., grid: eval record}}}`` from disk."""
+def load_cells(
+    root: Path, skipped: list[str] | None = None, check_models: bool = False
+) -> dict[Group, dict[int, dict[str, Any]]]:
+    """``{(system, algo, variant): {seed: {"train": ..., grid: eval record}}}`` from disk.
+
+    :param root: the study folder.
+    :param skipped: if given, receives ``"<cell>: <why>"`` for each cell left out because a
+        file of it cannot be read (a truncated JSON or PILCO model); else such a cell raises.
+    :param check_models: also check that each PILCO cell's ``model.zip`` loads (the
+        report's figures load them).
+    """
     groups: dict[Group, dict[int, dict[str, Any]]] = defaultdict(dict)
     marker = root / "study.json"
     # a cell still being evaluated (a report during a sweep) would enter some grids' rows
@@ -40,20 +52,35 @@ def load_cells(root: Path) -> dict[Group, dict[int, dict[str, Any]]]:
     wanted = set(json.loads(marker.read_text())["eval"]["grids"]) if marker.exists() else set()
     for train_path in sorted((root / "cells").glob("*/train.json")):
         folder = train_path.parent
-        evals = {
-            p.stem.removeprefix("eval_"): json.loads(p.read_text())
-            for p in folder.glob("eval_*.json")
-        }
-        if not evals or not wanted <= set(evals):
+        try:
+            evals = {
+                p.stem.removeprefix("eval_"): json.loads(p.read_text())
+                for p in folder.glob("eval_*.json")
+            }
+            if not evals or not wanted <= set(evals):
+                continue
+            cell = next(iter(evals.values()))["cell"]
+            train = json.loads(train_path.read_text())
+            if check_models and cell["algo"] == "pilco":
+                _check_pilco_model(folder / "model.zip")  # the figures load it
+        except (ValueError, KeyError, OSError) as err:
+            if skipped is None:
+                raise
+            skipped.append(f"{folder.name}: {err}")
             continue
-        cell = next(iter(evals.values()))["cell"]
         group = (cell["system"], cell["algo"], cell["variant"])
-        groups[group][cell["seed"]] = {
-            "train": json.loads(train_path.read_text()),
-            **evals,
-            "folder": str(folder),
-        }
+        groups[group][cell["seed"]] = {"train": train, **evals, "folder": str(folder)}
     return dict(groups)
+
+
+def _check_pilco_model(path: Path) -> None:
+    """Raise ValueError naming ``path`` if it is not a readable PiPILCO model."""
+    from pi_pilco import PiPILCO
+
+    try:
+        PiPILCO.load(path)
+    except Exception as err:  # a truncated zip fails in many ways
+        raise ValueError(f"{path.name} cannot be read ({type(err).__name__}: {err})") from err
 
 
 def _nominal_index(record: dict[str, Any]) -> int:
@@ -174,12 +201,35 @@ def write_report(root: Path, command: str, figures: bool = True) -> Path:
     if not any((root / d).is_dir() for d in ("cells", *KINDS)):
         raise ConfigError(f"{root} is not a study folder: it holds no cells/ (nor oracle/)")
     report = root / "report"
-    with exclusive_lock(report / ".lock", "this report"):  # creates the folder
-        return _write_report(root, report, command, figures)
+    with exclusive_lock(root / ".locks" / "report.lock", "this report"):
+        remove_stale_temps(root)
+        # the report is written into a folder of its own and swapped in whole: a failure or
+        # a kill midway leaves the previous report as it was, never a mix of two
+        staging = root / f".report{TMP_MARK}{os.getpid()}"
+        shutil.rmtree(staging, ignore_errors=True)
+        staging.mkdir()
+        try:
+            if not figures and report.is_dir():  # tables only: the figures stay as they are
+                for path in [p for pat in _FIGURE_PATTERNS for p in report.glob(pat)]:
+                    shutil.copy2(path, staging / path.name)
+                if (report / "tb").is_dir():
+                    shutil.copytree(report / "tb", staging / "tb")
+            _write_report(root, staging, command, figures)
+            old = root / f".report.old{TMP_MARK}{os.getpid()}"
+            if report.exists():
+                os.replace(report, old)
+            os.replace(staging, report)
+            shutil.rmtree(old, ignore_errors=True)
+        finally:
+            shutil.rmtree(staging, ignore_errors=True)
+    return report / "summary.md"
 
 
 def _write_report(root: Path, report: Path, command: str, figures: bool) -> Path:
-    groups = load_cells(root)
+    skipped: list[str] = []
+    groups = load_cells(root, skipped, check_models=figures)
+    for why in skipped:
+        print(f"pi-bench: warning: skipped cell {why}", file=sys.stderr)
     agg = aggregate(groups)
     rows = headline_rows(agg)
     table = io.StringIO(newline="")
@@ -206,18 +256,10 @@ def _write_report(root: Path, report: Path, command: str, figures: bool) -> Path
         if (o := load_oracle(root, s, kind)) is not None
     }
     figure_paths: list[Path] = []
-    if figures:
-        # figures (and their data) of systems no longer in the study would be stale: those
-        # that this report does not rewrite are removed, once the new ones are written, so
-        # that a killed report never leaves a summary without figures
-        before = {p: p.stat().st_mtime_ns for pat in _FIGURE_PATTERNS for p in report.glob(pat)}
-        if agg or oracles:
-            from benchmarks.plots import all_figures
+    if figures and (agg or oracles):
+        from benchmarks.plots import all_figures
 
-            figure_paths = all_figures(agg, groups, report, oracles)
-        for path, mtime in before.items():
-            if path not in figure_paths and path.exists() and path.stat().st_mtime_ns == mtime:
-                path.unlink()
+        figure_paths = all_figures(agg, groups, report, oracles)
     pilco_rows = []
     for (system, algo, variant), seeds in sorted(groups.items()):
         if algo != "pilco":
@@ -273,6 +315,9 @@ def _write_report(root: Path, report: Path, command: str, figures: bool) -> Path
         ]
         for (kind, system), oracle in oracles.items():
             text += [*oracle_markdown(oracle, system, kind), ""]
+    if skipped:
+        text += ["## Cells left out", "", "Files that cannot be read:", ""]
+        text += [f"* {why}" for why in skipped] + [""]
     text += ["## Figures", ""]
     text += [f"![{p.stem}]({p.name})" for p in figure_paths]
     path = report / "summary.md"

@@ -7,7 +7,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from benchmarks._io import write_json_atomic
+from benchmarks._io import remove_stale_temps, write_json_atomic
 from benchmarks.cells import Cell, cell_config
 from benchmarks.locks import exclusive_lock
 from benchmarks.registry import ConfigError
@@ -73,6 +73,7 @@ def prepare_root(root: Path, study: dict[str, Any]) -> None:
     :raises ConfigError: if ``root`` holds a study of another configuration.
     """
     root.mkdir(parents=True, exist_ok=True)
+    remove_stale_temps(root)  # of writes killed midway by an earlier run
     marker = root / "study.json"
     # two `pi-bench train` into one folder must not lose one of their merges
     with exclusive_lock(root / ".locks" / "study.lock", str(marker)):

@@ -218,15 +218,47 @@ def test_study_with_unknown_key(tmp_path):
         study_config(path)
 
 
+@pytest.mark.slow  # starts a Ray instance (~30 s); the default suite checks how it is started
 def test_ray_executor_on_a_local_instance(tmp_path):
-    pytest.importorskip("ray")
+    ray = pytest.importorskip("ray")
     study = study_config(tiny_study(tmp_path, grids=("length",)))
     root = tmp_path / "study"
     prepare_root(root, study)
     cells = cells_of(study)
-    done = run_sweep(cells, study, root, workers=2, executor="ray")
+    node_ips = []
+
+    def on_done(key):  # the instance is up while cells finish: its node is the loopback
+        node_ips.append(ray._private.worker.global_worker.node.node_ip_address)
+
+    done = run_sweep(cells, study, root, workers=2, executor="ray", on_done=on_done)
     assert sorted(done) == sorted(c.key for c in cells)
     assert all((root / "cells" / c.key / "eval_length.json").exists() for c in cells)
+    assert node_ips and set(node_ips) == {"127.0.0.1"}
+
+
+def test_the_local_ray_instance_listens_on_the_loopback_only(tmp_path, monkeypatch):
+    ray = pytest.importorskip("ray")
+    from ray._private import ray_constants
+
+    seen = {}
+
+    class StartedError(Exception):
+        pass
+
+    def fake_init(**kwargs):
+        seen.update(kwargs, env=os.environ.get(executors._RAY_CLUSTER_ENV))
+        seen["cluster"] = ray_constants.ENABLE_RAY_CLUSTER
+        raise StartedError
+
+    monkeypatch.setattr(ray, "init", fake_init)
+    monkeypatch.delenv(executors._RAY_CLUSTER_ENV, raising=False)
+    study = study_config(tiny_study(tmp_path, grids=("length",)))
+    with pytest.raises(StartedError):
+        run_sweep(cells_of(study), study, tmp_path / "study", executor="ray")
+    assert seen["_node_ip_address"] == "127.0.0.1" and seen["include_dashboard"] is False
+    assert seen["env"] == "0" and seen["cluster"] is False  # Ray's single-machine mode
+    assert executors._RAY_CLUSTER_ENV not in os.environ  # restored
+    assert ray_constants.ENABLE_RAY_CLUSTER is not False or sys.platform in ("win32", "darwin")
 
 
 def test_only_filters_cells_and_rejects_unknown_fields(tmp_path):
@@ -311,18 +343,19 @@ def test_sigterm_stops_the_workers_and_keeps_no_half_cell(tmp_path):
 def test_a_second_report_waits_for_the_first(tmp_path, capsys):
     from benchmarks.report import write_report
 
-    (tmp_path / "report").mkdir()
+    (tmp_path / ".locks").mkdir()
     (tmp_path / "cells").mkdir()  # an empty study
     holder = subprocess.Popen(
         [
             sys.executable,
             "-c",
-            "import fcntl, sys, time\n"
-            "fh = open(sys.argv[1], 'a')\n"
-            "fcntl.flock(fh, fcntl.LOCK_EX)\n"
+            "import sys, time\n"
+            "from filelock import FileLock\n"
+            "lock = FileLock(sys.argv[1])\n"
+            "lock.acquire()\n"
             "print('held', flush=True)\n"
             "time.sleep(1.5)\n",
-            str(tmp_path / "report" / ".lock"),
+            str(tmp_path / ".locks" / "report.lock"),
         ],
         stdout=subprocess.PIPE,
         text=True,
