@@ -49,6 +49,8 @@ VARIANTS = {"pilco": ("natural", "pi"), **{algo: SB3_VARIANTS for algo in SB3_AL
 PILCO_SECTIONS = {"env", "model", "train", "eval"}
 STUDY_KEYS = {"systems", "algos", "eval", "overrides"}
 STUDY_EVAL_KEYS = {"n_episodes", "seed", "steps", "grids"}
+#: keys a config may set that its YAML file leaves out (absent: the default behaviour)
+OPTIONAL_KEYS = {"pilco_pendulum.train": {"stop_seed"}, "pilco_cartpole.train": {"stop_seed"}}
 
 
 class ConfigError(ValueError):
@@ -78,7 +80,8 @@ def merge(
     out = copy.deepcopy(base)
     for key, value in override.items():
         path = f"{where}.{key}" if where else key
-        if key not in out and where.rpartition(".")[2] not in open_at:
+        optional = key in OPTIONAL_KEYS.get(where, ())
+        if key not in out and where.rpartition(".")[2] not in open_at and not optional:
             raise ConfigError(f"config key {path!r} does not exist; valid keys: {sorted(out)}")
         if isinstance(value, dict) and isinstance(out.get(key), dict) and key != "policy_kwargs":
             out[key] = merge(out[key], value, path, open_at)
@@ -224,6 +227,9 @@ def check_pilco_values(cfg: dict[str, Any], name: str) -> None:
         value = (train if section == "train" else ev).get(key)
         if not _positive_int(value):
             raise ConfigError(f"{name}: {section}.{key} must be a positive integer, got {value!r}")
+    stop_seed = train.get("stop_seed", 0)
+    if not isinstance(stop_seed, int) or isinstance(stop_seed, bool) or stop_seed < 0:
+        raise ConfigError(f"{name}: train.stop_seed must be an integer >= 0, got {stop_seed!r}")
     target = train.get("success_target")
     if not isinstance(target, int | float) or not 0 < target <= 1:
         raise ConfigError(f"{name}: train.success_target must be in (0, 1], got {target!r}")

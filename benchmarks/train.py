@@ -28,7 +28,11 @@ def train_pilco(
     After each learned episode the strict success rate (docs/benchmarks.md, "Protocol") is
     measured at the nominal context (or ``context``) on ``cfg["eval"]`` episodes; training
     stops once it reaches ``cfg["train"]["success_target"]`` or after
-    ``cfg["train"]["max_episodes"]``.
+    ``cfg["train"]["max_episodes"]``. The start states of that stopping test are drawn with
+    ``cfg["train"]["stop_seed"]`` when it is set (held out from the evaluation's), else with
+    the evaluation's seed ``cfg["eval"]["seed"]`` (the committed study's protocol); the seed
+    used is recorded as ``stop_seed`` in ``train.json``. The strict success is also logged
+    to TensorBoard as ``eval/strict_success_c_train`` at the episode's step.
     Writes ``folder/model.zip`` and ``folder/train.json`` (atomically); if ``train.json``
     exists the run is not repeated and its record is returned.
 
@@ -65,6 +69,7 @@ def train_pilco(
     transform = cast(pi_mdp.PiMDPWrapper, env).transform if variant == "pi" else None
     nominal = [cast(Any, env.unwrapped).get_context()]
     ev, tr = cfg["eval"], cfg["train"]
+    stop_seed = tr.get("stop_seed", ev["seed"])
     episodes: list[dict[str, Any]] = []
     train_seconds = 0.0
     solved_at = None
@@ -79,15 +84,21 @@ def train_pilco(
                 env_id,
                 nominal,
                 n_episodes=ev["n_episodes"],
-                seed=ev["seed"],
+                seed=stop_seed,
                 steps=ev["steps"],
                 control_interval=model.action_repeat,
                 transform=transform,
             )
             row.update(res.summary()[0])
+            # learn() dumped this episode's logs at num_timesteps: dump the test at that step
+            model.logger.record("eval/strict_success_c_train", row["success_strict"])
+            model.logger.dump(step=model.num_timesteps)
+            # "paper": the paper's success test, the last step's velocities alone (it also
+            # passes a pendulum hanging still); "strict" also asks for the pole upright
             print(
-                f"{log_prefix}episode {episode}: strict {row['success_strict']:.2f} paper "
-                f"{row['success_paper']:.2f} return {row['mean_return']:.1f} "
+                f"{log_prefix}episode {episode}: success at c_train strict "
+                f"{row['success_strict']:.2f}, paper (velocities only) "
+                f"{row['success_paper']:.2f}, return {row['mean_return']:.1f} "
                 f"({train_seconds:.0f} s)",
                 flush=True,
             )
@@ -105,6 +116,7 @@ def train_pilco(
         "variant": variant,
         "seed": seed,
         "context": nominal[0],
+        "stop_seed": stop_seed,
         "solved": solved_at is not None,
         "episodes": solved_at or len(episodes),
         "interaction_seconds": model.num_timesteps * ENV_DT[env_id],

@@ -545,3 +545,42 @@ def test_the_time_scaled_oracle_stretches_horizon_and_episodes_with_the_pole(tmp
     assert horizons == [4, 6, 4, 6]  # TINY_PILCO's 5 steps x sqrt(0.5) and x sqrt(1.5)
     assert load_oracle(tmp_path, "pendulum", "oracle_time_scaled")["n_runs"] == 4
     assert load_oracle(tmp_path, "pendulum") is None  # the plain oracle is another folder
+
+
+def test_pilco_stops_on_held_out_start_states_and_logs_the_test(tmp_path):
+    """``train.stop_seed`` draws the stopping test's start states apart from the evaluation's;
+    absent, they are the evaluation's (the committed study). The test's strict success lands
+    in TensorBoard at the step of the episode it follows."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from benchmarks.registry import algo_config
+    from benchmarks.train import train_pilco
+
+    runs = {}
+    for name, extra in (("eval_seed", {}), ("held_out", {"stop_seed": 7})):
+        over = {**TINY_PILCO, "train": {**TINY_PILCO["train"], **extra}}
+        cfg = algo_config("pilco", "pendulum", over)
+        cfg["eval"]["steps"] = 20
+        folder = tmp_path / name
+        runs[name] = train_pilco("pi_mdp/Pendulum-v0", "pi", 0, cfg, folder, tensorboard=True)
+    assert runs["eval_seed"]["stop_seed"] == runs["eval_seed"]["config"]["eval"]["seed"]
+    assert runs["held_out"]["stop_seed"] == 7
+    a, b = (runs[n]["history"][-1] for n in ("eval_seed", "held_out"))
+    keys = ("mean_return", "std_return", "success_paper", "success_strict")
+    assert [a[k] for k in keys] != [b[k] for k in keys]  # other start states, same policy
+    (run,) = (tmp_path / "held_out" / "tb").iterdir()  # one run, an event file per learn()
+    acc = EventAccumulator(str(run))
+    acc.Reload()
+    logged = acc.Scalars("eval/strict_success_c_train")
+    tested = [row for row in runs["held_out"]["history"] if "success_strict" in row]
+    assert [e.value for e in logged] == pytest.approx([row["success_strict"] for row in tested])
+    # at the step of the episode's own logs (the last episodes': the first ones are random)
+    episodes = [e.step for e in acc.Scalars("rollout/episode_return")]
+    assert [e.step for e in logged] == episodes[-len(logged) :]
+
+
+def test_a_bad_stop_seed_is_named(tmp_path):
+    with pytest.raises(SystemExit, match=r"train.stop_seed must be an integer >= 0, got -1"):
+        main(["train", "--algo", "pilco", "--env", "pendulum", "--set", "train.stop_seed=-1",
+              "--out", str(tmp_path / "o")])  # fmt: skip
+    assert not (tmp_path / "o").exists()
