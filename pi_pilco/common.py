@@ -17,6 +17,7 @@ from pi_pilco.moments.cost import saturating_cost
 __all__ = [
     "EnvCost",
     "check_angle_scale",
+    "check_attachable",
     "check_spaces",
     "env_cost",
     "pi_units_of",
@@ -198,3 +199,27 @@ def check_angle_scale(cost: EnvCost, pairs: tuple[tuple[int, int], ...]) -> None
             f"{cost.to_natural[idx].tolist()} in model units; a (cos, sin) pair must be "
             "dimensionless"
         )
+
+
+def check_attachable(
+    env: Any, pi_units: dict[str, Any] | None, own_spaces: tuple[Any, Any]
+) -> dict[str, Any] | None:
+    """Refuse an env that a model for an env with Π units ``pi_units`` and spaces
+    ``own_spaces`` cannot take: other spaces (natural), or other Π units or space shapes (Π:
+    the boxes of a :class:`~pi_mdp.PiMDPWrapper` depend on the context it was built at).
+
+    :return: the env's Π units (None: a natural env).
+    :raises ValueError: naming what differs.
+    """
+    check_spaces(env.observation_space, env.action_space)
+    units = pi_units_of(env)
+    if units != pi_units:
+        raise ValueError(f"refusing to attach the env: {units_mismatch(pi_units, units)}")
+    if units is not None:
+        for kind, own in zip(("observation", "action"), own_spaces, strict=True):
+            theirs = getattr(env, f"{kind}_space")
+            if theirs.shape != own.shape:
+                raise ValueError(
+                    f"the env's {kind} space has shape {theirs.shape}, the model's {own.shape}"
+                )
+    return units

@@ -26,10 +26,10 @@ from pi_pilco.angles import AngleLayout, initial_state, model_states
 from pi_pilco.common import (
     EnvCost,
     check_angle_scale,
+    check_attachable,
     check_spaces,
     env_cost,
     pi_units_of,
-    units_mismatch,
 )
 from pi_pilco.diagnostics import log_iteration
 from pi_pilco.gp import GPDynamicsModel
@@ -209,21 +209,11 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
 
         :raises ValueError: for an env with other Π units or other space shapes.
         """
-        check_spaces(env.observation_space, env.action_space)
-        units = pi_units_of(env)
-        if units != self.pi_units:
-            raise ValueError(f"refusing to attach the env: {units_mismatch(self.pi_units, units)}")
-        if units is None:
+        assert self.observation_space is not None and self.action_space is not None
+        own_spaces = self.observation_space, self.action_space
+        if check_attachable(env, self.pi_units, own_spaces) is None:
             super().set_env(env, force_reset=force_reset)
-        else:
-            assert self.observation_space is not None and self.action_space is not None
-            own_spaces = self.observation_space, self.action_space
-            for kind, own in zip(("observation", "action"), own_spaces, strict=True):
-                theirs = getattr(env, f"{kind}_space")
-                if theirs.shape != own.shape:
-                    raise ValueError(
-                        f"the env's {kind} space has shape {theirs.shape}, the model's {own.shape}"
-                    )
+        else:  # SB3 checks the spaces for equality: show it the env's own for the while
             self.observation_space, self.action_space = env.observation_space, env.action_space
             try:
                 super().set_env(env, force_reset=force_reset)

@@ -1,4 +1,4 @@
-"""Tests of pi_pilco.moment_matching against Monte Carlo, a naive loop reference and gradcheck.
+"""Tests of pi_pilco.moments against Monte Carlo, a naive loop reference and gradcheck.
 
 Monte Carlo tolerances are ``Z_TOL`` standard errors of the MC estimate, where the standard error
 is estimated from the same samples (each checked quantity is the mean of a per-sample statistic).

@@ -422,10 +422,26 @@ def test_callback_stops_training_early():
 
 
 def test_progress_bar_and_evaluate_policy():
-    env = pendulum()
-    model = small_model(env).learn(STEPS, progress_bar=True)
-    mean, _ = evaluate_policy(model, env, n_eval_episodes=2)
-    assert np.isfinite(mean) and 0 <= mean <= 200
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    model = small_model(pendulum()).learn(STEPS, progress_bar=True)
+    assert model.num_timesteps == STEPS
+    vec = DummyVecEnv([pendulum])
+    vec.seed(5)
+    returns, lengths = evaluate_policy(model, vec, n_eval_episodes=2, return_episode_rewards=True)
+    # SB3's evaluation is the deterministic policy run episode by episode: the same returns as
+    # a hand-written loop from the same resets, over the env's 200-step time limit
+    env, manual = pendulum(), []
+    obs, _ = env.reset(seed=5)
+    for _ in range(2):
+        total, done = 0.0, False
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(model.predict(obs)[0])
+            total, done = total + float(reward), terminated or truncated
+        manual.append(total)
+        obs, _ = env.reset()
+    assert lengths == [200, 200]
+    np.testing.assert_allclose(returns, manual, rtol=1e-6)  # the VecEnv keeps float32 rewards
 
 
 def test_tensorboard_tags(tmp_path):
@@ -455,6 +471,8 @@ def test_tensorboard_tags(tmp_path):
 
 def test_nan_objective_keeps_best_parameters(monkeypatch):
     model = small_model(pendulum(), policy_iterations=6).learn(20)  # fitted once
+    # a fresh policy: the warm-started one sits where L-BFGS stops after one evaluation
+    model._initialise_policy()
     calls = {"n": 0}
     original = PiPILCO.predict_trajectory
 
@@ -465,10 +483,24 @@ def test_nan_objective_keeps_best_parameters(monkeypatch):
             costs = costs * float("nan")
         return means, covs, costs
 
+    results = []
+    optimise = PiPILCO._optimise_policy
+
+    def spy(self):
+        results.append(optimise(self))
+        return results[-1]
+
     monkeypatch.setattr(PiPILCO, "predict_trajectory", flaky)
+    monkeypatch.setattr(PiPILCO, "_optimise_policy", spy)
     model.learn(10, reset_num_timesteps=False)
     assert model.num_timesteps == 30
-    assert all(torch.isfinite(p).all() for p in model.policy.parameters())
+    (result,) = results
+    assert result["nonfinite"] == 1  # the 3rd evaluation, and no other
+    # the policy kept is the best one seen, not the one of the NaN or a later, worse one
+    assert result["best_loss"] == min(result["losses"])
+    with torch.no_grad():
+        loss = float(original(model, exploration=True)[2].sum())
+    assert loss == pytest.approx(result["best_loss"], rel=1e-9, abs=1e-12)
 
 
 def test_nan_objective_leaves_the_optimiser_its_budget(monkeypatch):
@@ -633,9 +665,23 @@ def test_angle_observations_default_is_the_plain_model():
 
 
 def test_policy_restarts_keep_the_best_policy():
-    model = small_model(cartpole(), angle_observations=[(1, 2)], policy_restarts=2).learn(STEPS)
+    results = []
+    optimise = PiPILCO._optimise_policy
+
+    def spy(self):
+        results.append(optimise(self))
+        return results[-1]
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(PiPILCO, "_optimise_policy", spy)
+        model = small_model(cartpole(), angle_observations=[(1, 2)], policy_restarts=2)
+        model.learn(STEPS)
     learned = [h for h in model.history if "predicted_return" in h]
-    assert learned and all(h["restart_won"] in (0.0, 1.0) for h in learned)
+    # restart_won says whether a fresh start beat the warm start, in each iteration
+    assert [h["restart_won"] for h in learned] == [
+        float(min(r["restart_losses"][1:]) < r["restart_losses"][0]) for r in results
+    ]
+    assert [h["predicted_return"] for h in learned] == [5 - r["best_loss"] for r in results]
     result = model._optimise_policy()
     assert len(result["restart_losses"]) == 3
     assert result["best_loss"] == min(result["restart_losses"])
@@ -660,3 +706,47 @@ def test_save_load_keeps_angles_and_restarts(tmp_path):
     assert loaded.policy_restarts == 2
     assert loaded.random_action_hold == 2 and loaded.cost_exploration == -0.2
     assert loaded.angle_observations == ((1, 2),)
+
+
+def _strict_success(model, env, n_starts=20):
+    """Fraction of ``n_starts`` swing-up starts after which the policy, run for 200 steps at
+    its control interval, holds the pendulum upright: at the last step |θ| ≤ 0.1 rad and
+    |θ̇| ≤ 0.05 (the study's strict success, docs/benchmarks.md)."""
+    solved = 0
+    for i in range(n_starts):
+        obs, _ = env.reset(seed=1000 + i)
+        for t in range(200):
+            if t % model.action_repeat == 0:
+                action = model.predict(obs)[0]
+            obs, *_ = env.step(action)
+        theta, theta_dot = env.unwrapped.state
+        theta = (theta + np.pi) % (2 * np.pi) - np.pi
+        solved += abs(theta) <= 0.1 and abs(theta_dot) <= 0.05
+    return solved / n_starts
+
+
+#: a run that solves the swing-up (natural PILCO, seed 2: strict success 19/20 after 4 episodes;
+#: seed 0 had not solved it after 4)
+SOLVE_PI, SOLVE_SEED, SOLVE_EPISODES = False, 2, 4
+
+
+@pytest.mark.slow
+def test_pilco_solves_the_pendulum_swing_up():
+    """The study's pendulum settings (benchmarks/configs/pilco_pendulum.yaml) swing the
+    pendulum up and hold it from a fixed seed within SOLVE_EPISODES episodes of 4 s."""
+    torch.set_num_threads(1)
+    env = pendulum(SOLVE_PI)
+    model = PiPILCO(
+        "RBFPolicy",
+        env,
+        seed=SOLVE_SEED,
+        horizon=40,
+        action_repeat=2,
+        policy_restarts=1,
+        policy_kwargs={"n_basis": 30},
+        policy_iterations=100,
+        gp_iterations=100,
+    )
+    model.learn(SOLVE_EPISODES * model.control_steps)
+    assert model.n_episodes == SOLVE_EPISODES
+    assert _strict_success(model, pendulum(SOLVE_PI)) >= 0.9
