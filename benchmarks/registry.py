@@ -119,7 +119,7 @@ def algo_config(algo: str, system: str, override: dict[str, Any] | None = None) 
         merged = merge(cfg, override or {}, name, frozenset({"model"}))
         _check_pilco(merged, path.name)
         return merged
-    from benchmarks.baselines import load_config, parse_config
+    from benchmarks.sb3_config import load_config, parse_config
 
     # SB3 configs are constructor arguments: any may be added, the SB3 signature checks them
     merged = merge(load_config(algo, SYSTEMS[system]), override or {}, name, frozenset({name}))
@@ -203,7 +203,7 @@ def check_sb3_values(algo: str, system: str, cfg: dict[str, Any], name: str) -> 
 
     :raises ConfigError: naming ``name``, the key and the value.
     """
-    from benchmarks.baselines import check_values
+    from benchmarks.sb3_config import check_values
 
     try:
         check_values(algo, SYSTEMS[system], cfg)
