@@ -65,7 +65,8 @@ def heatmaps(agg: dict[Group, dict[str, Any]], system: str) -> Any:
                 aspect="auto",
             )
             ax.plot(1.0, 1.0, "r+", ms=10, mew=2)
-            ax.set_title(f"{_label(algo, variant)} ({entry['n_seeds']} seeds)", fontsize=9)
+            n = entry["n_seeds"]
+            ax.set_title(f"{_label(algo, variant)} ({n} seed{'s' * (n != 1)})", fontsize=9)
             ax.set_xlabel("pole length multiplier")
             ax.set_ylabel("pole mass multiplier")
     if image is not None:
