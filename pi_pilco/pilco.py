@@ -23,7 +23,8 @@ from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import VecEnv
 
 from pi_pilco.angles import AngleLayout, initial_state, model_states
-from pi_pilco.common import (
+from pi_pilco.diagnostics import log_iteration
+from pi_pilco.env_interface import (
     EnvCost,
     check_angle_scale,
     check_attachable,
@@ -31,7 +32,6 @@ from pi_pilco.common import (
     env_cost,
     pi_units_of,
 )
-from pi_pilco.diagnostics import log_iteration
 from pi_pilco.gp import GPDynamicsModel
 from pi_pilco.moments import gp_moment_match, rollout
 from pi_pilco.optimisation import minimise_lbfgs, minimise_with_restarts

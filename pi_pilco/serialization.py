@@ -18,7 +18,7 @@ from gymnasium import spaces
 from safetensors.torch import load as load_tensors
 from safetensors.torch import save as save_tensors
 
-from pi_pilco.common import pi_units_of, units_mismatch
+from pi_pilco.env_interface import pi_units_of, units_mismatch
 from pi_pilco.settings import PILCOSettings
 
 if TYPE_CHECKING:

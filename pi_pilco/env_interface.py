@@ -1,4 +1,4 @@
-"""Glue between PILCO and the env: units, the Π transform and the saturating cost."""
+"""What PILCO needs of its env: spaces it can handle, the Π units, the saturating cost."""
 
 from __future__ import annotations
 
