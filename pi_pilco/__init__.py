@@ -1,11 +1,8 @@
 """PILCO and Π-PILCO with GPyTorch dynamics on Stable-Baselines3's ``BaseAlgorithm`` API."""
 
-from pi_pilco.context_estimation import (
-    GPContextEstimator,
-    collect_pi_transitions,
-    fit_pi_dynamics,
-)
+from pi_pilco.context_estimation import GPContextEstimator
 from pi_pilco.gp import GPDynamicsModel, GPFitError
+from pi_pilco.pi_dynamics import collect_pi_transitions, fit_pi_dynamics
 from pi_pilco.pilco import PiPILCO
 from pi_pilco.policies import LinearPolicy, PILCOPolicy, RBFPolicy
 from pi_pilco.serialization import ModelFileError

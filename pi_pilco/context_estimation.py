@@ -27,19 +27,18 @@ with ``False`` the estimator makes the same approximation as the transferred pol
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import torch
 
-from pi_mdp import PiMDPWrapper, PiTransform, buckingham
+from pi_mdp import PiTransform, buckingham
 from pi_pilco.gp import GPDynamicsModel
 from pi_pilco.gp.posterior import posterior, se_kernel
 from pi_pilco.optimisation import minimise_lbfgs
 
-__all__ = ["GPContextEstimator", "collect_pi_transitions", "fit_pi_dynamics"]
+__all__ = ["GPContextEstimator"]
 
 DTYPE = torch.float64
 _LOG_2PI = math.log(2 * math.pi)
@@ -389,55 +388,3 @@ def _predictive_posterior(dynamics: GPDynamicsModel, inducing_points: int | None
     _, pivots = pivoted_cholesky(kernels.sum(0), rank=inducing_points, return_pivots=True)
     state["inducing_points"] = x[pivots[:inducing_points]].clone()
     return posterior(state, dynamics.inducing_jitter, "dtc")
-
-
-def collect_pi_transitions(
-    env: PiMDPWrapper,
-    n_episodes: int = 3,
-    steps: int = 100,
-    seed: int = 0,
-    actor: Callable[[np.ndarray], np.ndarray] | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Π-unit GP data ``(inputs, targets)`` from a few episodes of a wrapped env.
-
-    :param env: a :class:`~pi_mdp.PiMDPWrapper` env at the context the data are for.
-    :param n_episodes: episodes to run.
-    :param steps: env steps per episode (fewer if it ends).
-    :param seed: seed of the resets and of the random actions.
-    :param actor: Π observation -> Π action (e.g. an SB3 model's ``predict``); default
-        uniformly random Π actions.
-    :return: inputs ``[obs_Π, action_Π]`` and targets ``next_obs_Π - obs_Π``.
-    """
-    if not isinstance(env, PiMDPWrapper):
-        raise ValueError(f"collect_pi_transitions needs a PiMDPWrapper env, got {env!r}")
-    space = env.action_space
-    assert isinstance(space, gym.spaces.Box)
-    space.seed(seed)
-    inputs, targets = [], []
-    for episode in range(n_episodes):
-        obs, _ = env.reset(seed=seed + episode)
-        for _ in range(steps):
-            action = space.sample() if actor is None else np.asarray(actor(obs))
-            nxt, _, terminated, truncated, _ = env.step(action)
-            inputs.append(np.concatenate([obs, action]).astype(np.float64))
-            targets.append(np.asarray(nxt, dtype=np.float64) - obs)
-            obs = nxt
-            if terminated or truncated:
-                break
-    return np.stack(inputs), np.stack(targets)
-
-
-def fit_pi_dynamics(
-    inputs: np.ndarray, targets: np.ndarray, iterations: int = 100, seed: int = 0
-) -> GPDynamicsModel:
-    """Fit a GP of the Π-dynamics on ``(inputs, targets)`` from :func:`collect_pi_transitions`
-    (or an SB3 replay buffer of a wrapped env: Π observations, unscaled Π actions).
-
-    :param inputs: ``[obs_Π, action_Π]`` rows.
-    :param targets: ``next_obs_Π - obs_Π`` rows.
-    :param iterations: L-BFGS iterations of the hyperparameter fit.
-    :param seed: seed of the GP (inducing subset above its sparse threshold).
-    """
-    model = GPDynamicsModel(inputs.shape[1], targets.shape[1], seed=seed)
-    model.fit(inputs, targets, iterations=iterations)
-    return model
