@@ -139,3 +139,35 @@ def remove_stale_temps(root: Path) -> list[Path]:
 def write_json_atomic(path: Path, data: Any) -> None:
     """Write JSON atomically (see :func:`write_text_atomic`)."""
     write_text_atomic(path, json.dumps(data, indent=2, sort_keys=False) + "\n")
+
+
+def encode_array(values: Any, dtype: str = "float32") -> dict[str, Any]:
+    """A numeric array as compact JSON: its dtype, shape and little-endian bytes in base64
+    (float32 final states of 12 100 episodes: 330 kB instead of ~1 MB of decimal text)."""
+    import base64
+
+    import numpy as np
+
+    array = np.ascontiguousarray(values, dtype=np.dtype(dtype).newbyteorder("<"))
+    return {
+        "dtype": dtype,
+        "shape": list(array.shape),
+        "base64": base64.b64encode(array.tobytes()).decode("ascii"),
+    }
+
+
+def decode_array(record: dict[str, Any]) -> Any:
+    """The array :func:`encode_array` wrote.
+
+    :raises ValueError: when the bytes do not fill the recorded shape.
+    """
+    import base64
+
+    import numpy as np
+
+    dtype = np.dtype(record["dtype"]).newbyteorder("<")
+    raw = base64.b64decode(record["base64"])
+    shape = tuple(int(n) for n in record["shape"])
+    if len(raw) != dtype.itemsize * int(np.prod(shape)):
+        raise ValueError(f"array of shape {shape} and dtype {dtype} cannot hold {len(raw)} bytes")
+    return np.frombuffer(raw, dtype=dtype).reshape(shape).astype(dtype.newbyteorder("="))

@@ -9,7 +9,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from benchmarks._io import write_json_atomic
+from benchmarks._io import encode_array, write_json_atomic
 from benchmarks.cells import Cell, cell_config
 from benchmarks.locks import cell_lock
 from benchmarks.registry import ConfigError
@@ -131,6 +131,9 @@ def evaluate_cell(cell: Cell, folder: Path, study: dict[str, Any]) -> dict[str, 
             "meta": res.meta,
             "rows": res.summary(),
             "returns": np.round(res.returns, 6).tolist(),
+            # last natural observation of every episode: any success criterion can be
+            # recomputed from it without simulating again (benchmarks.report does)
+            "final_observations": encode_array(res.final_obs),
         }
         write_json_atomic(path, record)
         done[grid_name] = record

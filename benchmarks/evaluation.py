@@ -18,7 +18,7 @@ import numpy as np
 from benchmarks.simulators import SIMULATORS, BatchSimulator
 from pi_mdp import PiPolicyStep, PiTransform
 
-__all__ = ["EvalResult", "PolicyFn", "evaluate", "policy_fn_of"]
+__all__ = ["EvalResult", "PolicyFn", "evaluate", "policy_fn_of", "success_of"]
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 
@@ -26,6 +26,30 @@ PolicyFn = Callable[[np.ndarray], np.ndarray]
 SUCCESS_EPS = 0.05
 #: the strict test also asks the pole to be within this angle of upright (rad)
 UPRIGHT_TOL = 0.1
+#: and the cart within this distance of the rail's centre (m): a pole resting upright at the
+#: end of the rail is not a swing-up
+POSITION_TOL = 0.5
+
+
+def success_of(final_obs: np.ndarray, env_id: str) -> dict[str, np.ndarray]:
+    """The success tests of the last natural observation of each episode.
+
+    ``paper``: every velocity within :data:`SUCCESS_EPS` (the paper's test, which a pendulum
+    resting hanging down passes); ``strict``: the same, the pole within :data:`UPRIGHT_TOL` of
+    upright and, on the cart-pole, the cart within :data:`POSITION_TOL` of the centre.
+
+    :param final_obs: natural observations ``(..., d)``.
+    :param env_id: the contextual env they come from.
+    :return: boolean arrays of shape ``final_obs.shape[:-1]`` under ``"paper"``, ``"strict"``.
+    """
+    if env_id not in SIMULATORS:
+        raise ValueError(f"no success test for env {env_id!r}; known: {sorted(SIMULATORS)}")
+    sim = SIMULATORS[env_id]
+    obs = np.asarray(final_obs, dtype=np.float64)
+    calm = np.all(np.abs(obs[..., list(sim.velocity_indices)]) <= SUCCESS_EPS, axis=-1)
+    centred = np.all(np.abs(obs[..., list(sim.position_indices)]) <= POSITION_TOL, axis=-1)
+    upright = sim.upright_angle(obs) <= UPRIGHT_TOL
+    return {"paper": calm, "strict": calm & upright & centred}
 
 
 @dataclass
@@ -35,7 +59,8 @@ class EvalResult:
     :param contexts: the evaluated contexts (full dicts, natural units).
     :param returns: sum of per-step rewards in [0, 1], ``(n_contexts, n_episodes)``.
     :param success_paper: last-step velocities within ``SUCCESS_EPS``.
-    :param success_strict: the same and the pole within ``UPRIGHT_TOL`` of upright.
+    :param success_strict: the same, the pole within ``UPRIGHT_TOL`` of upright and the cart
+        within ``POSITION_TOL`` of the centre (see :func:`success_of`).
     :param final_obs: natural observation at the last step ``(n_contexts, n_episodes, d)``.
     """
 
@@ -131,14 +156,13 @@ def evaluate(
         sim.step(action)
         returns += sim.reward(sim.observe())
     final = sim.observe()
-    calm = np.all(np.abs(final[:, list(sim.velocity_indices)]) <= SUCCESS_EPS, axis=1)
-    upright = sim.upright_angle(final) <= UPRIGHT_TOL
+    success = success_of(final, env_id)
     shape = (sim.n_contexts, n_episodes)
     return EvalResult(
         contexts=sim.contexts,
         returns=returns.reshape(shape),
-        success_paper=calm.reshape(shape),
-        success_strict=(calm & upright).reshape(shape),
+        success_paper=success["paper"].reshape(shape),
+        success_strict=success["strict"].reshape(shape),
         final_obs=final.reshape(*shape, -1),
         meta={
             "env_id": env_id,

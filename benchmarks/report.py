@@ -14,7 +14,13 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks._io import TMP_MARK, remove_stale_temps, write_json_atomic, write_text_atomic
+from benchmarks._io import (
+    TMP_MARK,
+    decode_array,
+    remove_stale_temps,
+    write_json_atomic,
+    write_text_atomic,
+)
 from benchmarks.locks import exclusive_lock
 from benchmarks.metrics import bootstrap_ci, controllable_area, controllable_area_curve
 from benchmarks.registry import SYSTEMS as SYSTEM_NAMES
@@ -89,11 +95,24 @@ def _nominal_index(record: dict[str, Any]) -> int:
     return int(np.argmin(np.abs(mass - 1.0) + np.abs(length - 1.0)))
 
 
+def success_rates(record: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """Strict and paper success rate per context of an evaluation record: recomputed from the
+    stored final observations with today's criteria (:func:`benchmarks.evaluation.success_of`)
+    where the record has them, else as the evaluation stored them."""
+    rows = record["rows"]
+    if "final_observations" not in record:
+        strict = np.array([r["success_strict"] for r in rows])
+        return strict, np.array([r["success_paper"] for r in rows])
+    from benchmarks.evaluation import success_of
+
+    success = success_of(decode_array(record["final_observations"]), record["meta"]["env_id"])
+    return success["strict"].mean(axis=-1), success["paper"].mean(axis=-1)
+
+
 def _per_seed(record: dict[str, Any]) -> dict[str, Any]:
     rows = record["rows"]
     returns = np.array([r["mean_return"] for r in rows])
-    strict = np.array([r["success_strict"] for r in rows])
-    paper = np.array([r["success_paper"] for r in rows])
+    strict, paper = success_rates(record)
     nominal = _nominal_index(record)
     r_train = float(returns[nominal])
     return {
@@ -282,7 +301,11 @@ def _write_report(root: Path, report: Path, command: str, figures: bool) -> Path
         "# Generalisation study",
         "",
         f"Made by `{command}`. Cells (training runs) are under `cells/`, each with its config, "
-        "model, TensorBoard logs and evaluation JSON.",
+        "policy and evaluation JSON (and TensorBoard logs where it was trained; a repository "
+        "keeps them out). Success rates are recomputed from the evaluation files' final states "
+        "where they have them (strict: velocities within 0.05, the pole within 0.1 rad of "
+        "upright and, on the cart-pole, the cart within 0.5 m of the centre); files without "
+        "final states count success as they were evaluated.",
         "",
         "## Headline (11 × 11 grid of pole mass × length multipliers in [0.5, 1.5])",
         "",

@@ -29,6 +29,8 @@ class BatchSimulator:
     env_class: ClassVar[type[ContextualEnv]]
     #: indices of the velocity entries of the observation (the paper's success test)
     velocity_indices: ClassVar[tuple[int, ...]]
+    #: indices of position entries the strict test bounds (the cart on its rail)
+    position_indices: ClassVar[tuple[int, ...]] = ()
     dt: ClassVar[float]
     #: natural actuator limits
     action_low: ClassVar[np.ndarray]
@@ -66,8 +68,9 @@ class BatchSimulator:
         weight of the row's context)."""
         return saturating_reward(obs, self._target, self._weights)
 
-    def upright_angle(self, obs: np.ndarray) -> np.ndarray:
-        """Angle of the pole from upright (rad), from the cos/sin entries."""
+    @staticmethod
+    def upright_angle(obs: np.ndarray) -> np.ndarray:
+        """Angle of the pole from upright (rad), from the cos/sin entries of ``(..., d)``."""
         raise NotImplementedError
 
     def observe(self) -> np.ndarray:
@@ -105,8 +108,9 @@ class BatchPendulum(BatchSimulator):
             self.theta, self.theta_dot, torque, m, l, g, self.dt, MAX_SPEED
         )
 
-    def upright_angle(self, obs: np.ndarray) -> np.ndarray:
-        return np.abs(np.arctan2(obs[:, 1], obs[:, 0]))
+    @staticmethod
+    def upright_angle(obs: np.ndarray) -> np.ndarray:
+        return np.abs(np.arctan2(obs[..., 1], obs[..., 0]))
 
 
 class BatchCartpole(BatchSimulator):
@@ -114,6 +118,7 @@ class BatchCartpole(BatchSimulator):
 
     env_class = ContextualCartpoleEnv
     velocity_indices = (3, 4)
+    position_indices = (0,)
     dt = 0.05
     action_low, action_high = np.array([-MAX_FORCE]), np.array([MAX_FORCE])
 
@@ -158,8 +163,9 @@ class BatchCartpole(BatchSimulator):
         )
         self.state = states[:, -1, :]
 
-    def upright_angle(self, obs: np.ndarray) -> np.ndarray:
-        return np.abs(np.arctan2(obs[:, 2], obs[:, 1]))
+    @staticmethod
+    def upright_angle(obs: np.ndarray) -> np.ndarray:
+        return np.abs(np.arctan2(obs[..., 2], obs[..., 1]))
 
 
 SIMULATORS: dict[str, type[BatchSimulator]] = {
