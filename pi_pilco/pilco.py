@@ -38,6 +38,7 @@ from pi_pilco.optimisation import minimise_lbfgs, minimise_with_restarts
 from pi_pilco.policies import LinearPolicy, PILCOPolicy, RBFPolicy, make_policy
 from pi_pilco.rollouts import Actor, random_actor, run_episode, sample_resets
 from pi_pilco.settings import PILCOSettings, SettingsAttributes
+from pi_pilco.threads import torch_threads
 
 __all__ = ["PiPILCO"]
 
@@ -53,7 +54,7 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
     ``horizon`` model steps with analytic moment matching, run one real episode with the policy
     and add it to the data. ``total_timesteps`` counts real env steps.
 
-    The algorithm settings (``horizon`` to ``policy_restarts`` below) are the fields of
+    The algorithm settings (``horizon`` to ``n_threads`` below) are the fields of
     :class:`~pi_pilco.PILCOSettings`, where each is documented; the model keeps them as
     :attr:`settings` and reads and writes each as an attribute (``model.horizon``).
 
@@ -94,6 +95,7 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
         checkpoint: bool = False,
         angle_observations: Sequence[Sequence[int]] | None = None,
         policy_restarts: int = 0,
+        n_threads: int | None = 1,
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
         verbose: int = 0,
@@ -277,6 +279,13 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
             cost_exploration``, instead of the expected costs.
         :return: means ``(H+1, D)``, covariances ``(H+1, D, D)``, expected costs ``(H,)``.
         """
+        # inside learn the count is already set and this is a no-op
+        with torch_threads(self.settings.n_threads):
+            return self._predict_trajectory(horizon, exploration)
+
+    def _predict_trajectory(
+        self, horizon: int | None, exploration: bool
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         if self.init_mean is None or self.init_cov is None or self.cost is None:
             raise RuntimeError("call learn() first: the model has no data or no env")
         dynamics = partial(gp_moment_match, self.dynamics.moment_params())
@@ -342,7 +351,30 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
         :param reset_num_timesteps: start the step count (and run folder) anew.
         :param progress_bar: show a progress bar over env steps (tqdm + rich).
         :return: the trained model.
+
+        Torch runs with ``n_threads`` threads during the call; the caller's count is restored
+        afterwards, also when training raises.
         """
+        with torch_threads(self.settings.n_threads):
+            return self._learn(
+                total_timesteps,
+                callback,
+                log_interval,
+                tb_log_name,
+                reset_num_timesteps,
+                progress_bar,
+            )
+
+    def _learn(
+        self: SelfPiPILCO,
+        total_timesteps: int,
+        callback: MaybeCallback,
+        log_interval: int,
+        tb_log_name: str,
+        reset_num_timesteps: bool,
+        progress_bar: bool,
+    ) -> SelfPiPILCO:
+        """The loop of :meth:`learn`, at the thread count it set."""
         total_timesteps, callback = self._setup_learn(
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )

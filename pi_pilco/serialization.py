@@ -190,7 +190,9 @@ def load_model(
     :param custom_objects: ``{"policy_class": cls}`` for a policy class that is not one of
         ``cls.policy_aliases`` (a file names its policy class, it never holds code).
     :param kwargs: hyperparameters to override.
-    :raises ModelFileError: for a truncated, corrupted or foreign file, naming what is wrong.
+    :raises ModelFileError: for a truncated, corrupted or foreign file, naming the file and
+        what is wrong: a missing or malformed field (``num_timesteps``, ``rng_state``, ...), a
+        tensor of the wrong shape, NaN or inf in a tensor (the policy's included).
     """
     path = Path(path)
     if not path.exists() and not path.suffix:
@@ -235,6 +237,10 @@ def load_model(
     except (TypeError, ValueError) as err:
         raise ModelFileError(f"{path}: the saved settings are not valid: {err}") from err
     policy_state = {k[len("policy.") :]: v for k, v in tensors.items() if k.startswith("policy.")}
+    for key, value in policy_state.items():
+        # a NaN policy would load and spread NaN into every evaluation and report
+        if value.is_floating_point() and not torch.isfinite(value).all():
+            raise ModelFileError(f"{path}: tensor 'policy.{key}' holds NaN or inf")
     try:
         model.policy.load_state_dict(policy_state)
     except RuntimeError as err:
@@ -263,14 +269,38 @@ def load_model(
         model.init_mean = _tensor(tensors, "init.mean", (d,), path).clone()
         model.init_cov = _tensor(tensors, "init.cov", (d, d), path).clone()
     if "rng.torch" in tensors:
-        model._torch_gen.set_state(tensors["rng.torch"])
+        try:
+            model._torch_gen.set_state(tensors["rng.torch"])
+        except (RuntimeError, TypeError, ValueError) as err:
+            raise ModelFileError(f"{path}: tensor 'rng.torch' is not a torch RNG state") from err
     if "rng_state" in settings:
-        model._np_rng.bit_generator.state = settings["rng_state"]
-    model.num_timesteps = int(settings["num_timesteps"])
-    model.n_episodes = int(settings["n_episodes"])
+        try:
+            model._np_rng.bit_generator.state = settings["rng_state"]
+        except (KeyError, TypeError, ValueError, OverflowError) as err:
+            kind = type(model._np_rng.bit_generator).__name__
+            raise ModelFileError(
+                f"{path}: field 'rng_state' is not a numpy {kind} state "
+                f"({type(err).__name__}: {err})"
+            ) from err
+    model.num_timesteps = _count(settings, "num_timesteps", path)
+    model.n_episodes = _count(settings, "n_episodes", path)
     # files without the flag: the policy was initialised once a learned episode ran
-    model._policy_initialised = bool(
-        settings.get("policy_initialised", model.n_episodes > model.n_random_episodes)
-    )
-    model.history = list(settings.get("history", []))
+    initialised = settings.get("policy_initialised", model.n_episodes > model.n_random_episodes)
+    if not isinstance(initialised, bool):
+        raise ModelFileError(
+            f"{path}: field 'policy_initialised' must be true or false, got {initialised!r}"
+        )
+    model._policy_initialised = initialised
+    history = settings.get("history", [])
+    if not isinstance(history, list) or not all(isinstance(r, dict) for r in history):
+        raise ModelFileError(f"{path}: field 'history' must be a list of records")
+    model.history = list(history)
     return model
+
+
+def _count(settings: dict[str, Any], key: str, path: Path) -> int:
+    """The integer field ``key`` (>= 0) of a file's settings; a ModelFileError otherwise."""
+    value = settings[key]
+    if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+        raise ModelFileError(f"{path}: field {key!r} must be an integer >= 0, got {value!r}")
+    return value

@@ -82,6 +82,12 @@ class PILCOSettings:
         best predicted return. Fresh starts get the optimisation out of local optima that warm
         starts keep it in (e.g. a cart-pole policy whose lengthscale for the angle grew so large
         that it ignores the angle); each costs one more optimisation.
+    :param n_threads: torch threads for :meth:`~pi_pilco.PiPILCO.learn` and
+        :meth:`~pi_pilco.PiPILCO.predict_trajectory`, set for the call and restored
+        afterwards (also on an exception); None leaves torch's setting alone. PILCO's small
+        dense algebra runs fastest on one thread, and far slower with several on a loaded
+        machine (548 s against 34 s for two pendulum episodes on a busy 2-core machine).
+        Results are bit-identical only at a fixed thread count.
     """
 
     horizon: int = 40
@@ -100,6 +106,7 @@ class PILCOSettings:
     checkpoint: bool = False
     angle_observations: tuple[tuple[int, int], ...] | None = None
     policy_restarts: int = 0
+    n_threads: int | None = 1
 
     def __post_init__(self) -> None:
         for name in (
@@ -129,6 +136,12 @@ class PILCOSettings:
         if not _is_int(self.policy_restarts) or self.policy_restarts < 0:
             raise ValueError(
                 f"policy_restarts must be an integer >= 0, got {self.policy_restarts!r}"
+            )
+        threads = self.n_threads
+        if threads is not None and (not _is_int(threads) or threads < 1):
+            raise ValueError(
+                f"n_threads must be a positive integer, or None to leave torch's thread "
+                f"count alone, got {threads!r}"
             )
         b = self.cost_exploration
         if isinstance(b, bool) or not isinstance(b, int | float) or not math.isfinite(b):

@@ -300,6 +300,55 @@ def test_load_names_what_is_wrong_in_a_damaged_file(tmp_path):
             PiPILCO.load(path)
 
 
+def _poke(key, index, value):
+    def edit(t):
+        t[key] = t[key].clone()
+        t[key].view(-1)[index] = value
+
+    return edit
+
+
+@pytest.mark.parametrize(
+    "name, edit_settings, edit_tensors, match",
+    [
+        ("nan_weights", None, _poke("policy.weights", 2, float("nan")), "'policy.weights'"),
+        ("inf_centers", None, _poke("policy.centers", 0, float("inf")), "'policy.centers'"),
+        ("nan_lengthscale", None, _poke("policy.log_lengthscales", 1, float("nan")), "lengthsc"),
+        ("rng_text", lambda s: s.update(rng_state="abc"), None, "field 'rng_state' is not"),
+        (
+            "rng_keys",
+            lambda s: s["rng_state"].update(state={"state": "x", "inc": 1}),
+            None,
+            "field 'rng_state' is not",
+        ),
+        (
+            "rng_kind",
+            lambda s: s["rng_state"].update(bit_generator="MT19937"),
+            None,
+            "field 'rng_state' is not",
+        ),
+        ("steps_text", lambda s: s.update(num_timesteps="30"), None, "'num_timesteps' must be"),
+        ("steps_null", lambda s: s.update(num_timesteps=None), None, "'num_timesteps' must be"),
+        ("steps_float", lambda s: s.update(num_timesteps=1.5), None, "'num_timesteps' must be"),
+        ("episodes_neg", lambda s: s.update(n_episodes=-1), None, "'n_episodes' must be"),
+        ("flag", lambda s: s.update(policy_initialised="yes"), None, "'policy_initialised'"),
+        ("history", lambda s: s.update(history=3), None, "'history' must be a list"),
+        ("torch_rng", None, lambda t: t.update({"rng.torch": torch.zeros(3)}), "'rng.torch'"),
+    ],
+)
+def test_load_refuses_non_finite_policies_and_corrupt_fields(
+    tmp_path, name, edit_settings, edit_tensors, match
+):
+    """A NaN policy would load and spread NaN into the evaluation JSON and the report; a bad
+    counter or RNG state raised a raw TypeError. Both name the file and what is wrong."""
+    good = tmp_path / "good.zip"
+    small_model(pendulum()).learn(20).save(good)
+    path = _resave(tmp_path, good, f"{name}.zip", edit_settings, edit_tensors)
+    with pytest.raises(ModelFileError, match=f"{name}.zip: .*{match}") as err:
+        PiPILCO.load(path)
+    assert str(path) in str(err.value)
+
+
 def test_the_constructor_takes_each_setting_with_its_default():
     # PiPILCO's keyword arguments build the settings: the same names and defaults
     params = inspect.signature(PiPILCO.__init__).parameters
@@ -750,3 +799,59 @@ def test_pilco_solves_the_pendulum_swing_up():
     model.learn(SOLVE_EPISODES * model.control_steps)
     assert model.n_episodes == SOLVE_EPISODES
     assert _strict_success(model, pendulum(SOLVE_PI)) >= 0.9
+
+
+class ThreadSpy(BaseCallback):
+    """Records torch's thread count at every env step; raises at step ``fail_at`` if set."""
+
+    def __init__(self, fail_at=None):
+        super().__init__()
+        self.seen: set[int] = set()
+        self.fail_at = fail_at
+
+    def _on_step(self):
+        self.seen.add(torch.get_num_threads())
+        if self.fail_at is not None and self.num_timesteps >= self.fail_at:
+            raise RuntimeError("callback failed on purpose")
+        return True
+
+
+@pytest.fixture
+def two_threads():
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    yield
+    torch.set_num_threads(before)
+
+
+def test_learn_runs_on_n_threads_and_restores_the_callers_count(two_threads):
+    spy = ThreadSpy()
+    model = small_model(pendulum()).learn(STEPS, callback=spy)
+    assert model.n_threads == 1 and spy.seen == {1}
+    assert torch.get_num_threads() == 2
+    # also when training raises (here in a callback, after the GP fit and the optimisation)
+    failing = ThreadSpy(fail_at=STEPS - 2)
+    with pytest.raises(RuntimeError, match="on purpose"):
+        small_model(pendulum()).learn(STEPS, callback=failing)
+    assert failing.seen == {1} and torch.get_num_threads() == 2
+    # predict_trajectory outside learn too
+    calls = []
+    original = model._predict_trajectory
+
+    def spy_predict(horizon, exploration):
+        calls.append(torch.get_num_threads())
+        return original(horizon, exploration)
+
+    model._predict_trajectory = spy_predict
+    model.predict_trajectory()
+    assert calls == [1] and torch.get_num_threads() == 2
+    # None leaves torch's setting alone
+    spy = ThreadSpy()
+    small_model(pendulum(), n_threads=None).learn(20, callback=spy)
+    assert spy.seen == {2} and torch.get_num_threads() == 2
+
+
+@pytest.mark.parametrize("bad", [0, -1, 1.5, "2", True])
+def test_n_threads_is_validated(bad):
+    with pytest.raises(ValueError, match="n_threads must be a positive integer, or None"):
+        PILCOSettings(n_threads=bad)
