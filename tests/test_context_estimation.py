@@ -44,21 +44,28 @@ def scales(context: Mapping[str, float]) -> tuple[float, float]:
     return float(np.sqrt(context["l"] / context["g"])), context["m"] * context["g"] * context["l"]
 
 
-@pytest.mark.parametrize("truth", [(0.7, 1.3), (1.4, 0.6), (1.25, 1.25)])
-def test_recovers_time_and_torque_scale_within_5_percent(pendulum_gp, truth):
+def estimate_after(pendulum_gp, context, steps: int, **kwargs) -> GPContextEstimator:
+    """The (m, l) estimator with g fixed after ``steps`` random-torque transitions."""
     gp, transform = pendulum_gp
-    context = {"m": truth[0], "l": truth[1], "g": 10.0}
+    kwargs = {"window": 60, **kwargs}
     est = GPContextEstimator(
         gp,
         estimate=("m", "l"),
         fixed={"g": 10.0},
         transform=transform,
         training_context=NOMINAL,
-        window=60,
+        **kwargs,
     )
     est.reset(NOMINAL)
-    for obs, action, nxt in natural_transitions(context, 120, seed=7):
+    for obs, action, nxt in natural_transitions(context, steps, seed=7):
         est.update(obs, action, nxt)
+    return est
+
+
+@pytest.mark.parametrize("truth", [(0.7, 1.3), (1.4, 0.6), (1.25, 1.25)])
+def test_recovers_time_and_torque_scale_within_5_percent(pendulum_gp, truth):
+    context = {"m": truth[0], "l": truth[1], "g": 10.0}
+    est = estimate_after(pendulum_gp, context, 120)
     (t_hat, m_hat), (t_true, m_true) = scales(est.context), scales(context)
     assert abs(t_hat / t_true - 1) < 0.05
     assert abs(m_hat / m_true - 1) < 0.05
@@ -68,19 +75,8 @@ def test_recovers_time_and_torque_scale_within_5_percent(pendulum_gp, truth):
 def test_time_scaling_is_what_makes_the_estimate_right(pendulum_gp):
     """Without scaling the increments to the candidate's Π-step (dt·√(g/l) changes with l),
     the estimate of a long pendulum is off by far more than 5 %."""
-    gp, transform = pendulum_gp
     context = {"m": 1.4, "l": 0.6, "g": 10.0}
-    est = GPContextEstimator(
-        gp,
-        estimate=("m", "l"),
-        fixed={"g": 10.0},
-        transform=transform,
-        training_context=NOMINAL,
-        window=60,
-        time_scaling=False,
-    )
-    for obs, action, nxt in natural_transitions(context, 60, seed=7):
-        est.update(obs, action, nxt)
+    est = estimate_after(pendulum_gp, context, 60, time_scaling=False)
     assert abs(scales(est.context)[1] / scales(context)[1] - 1) > 0.2
 
 
@@ -215,17 +211,8 @@ def test_nonfinite_transitions_are_skipped_and_counted(pendulum_gp):
 
 
 def test_estimate_outside_bounds_is_clipped_and_flagged(pendulum_gp):
-    gp, transform = pendulum_gp
-    est = GPContextEstimator(
-        gp,
-        estimate=("m", "l"),
-        fixed={"g": 10.0},
-        transform=transform,
-        training_context=NOMINAL,
-        bounds={"m": (0.9, 1.1)},
-    )
-    for obs, action, nxt in natural_transitions({"m": 1.6, "l": 1.0, "g": 10.0}, 30, seed=1):
-        est.update(obs, action, nxt)
+    context = {"m": 1.6, "l": 1.0, "g": 10.0}
+    est = estimate_after(pendulum_gp, context, 30, bounds={"m": (0.9, 1.1)})
     assert est.context["m"] == pytest.approx(1.1)
     assert est.diagnostics["clipped"] is True
 
