@@ -16,11 +16,17 @@ from typing import Any
 
 import torch
 
-__all__ = ["MAX_NONFINITE_RESTARTS", "minimise_lbfgs", "minimise_with_restarts"]
+__all__ = ["MAX_NONFINITE_RESTARTS", "max_evaluations", "minimise_lbfgs", "minimise_with_restarts"]
 
 #: non-finite objectives tolerated in one optimisation before it stops (each one restarts
 #: L-BFGS from the best parameters with the evaluations left)
 MAX_NONFINITE_RESTARTS = 10
+
+
+def max_evaluations(iterations: int) -> int:
+    """Objective evaluations :func:`minimise_lbfgs` allows ``iterations`` L-BFGS iterations
+    (5/4 of them, torch's default ratio)."""
+    return iterations * 5 // 4
 
 
 class _NonFiniteObjectiveError(Exception):
@@ -32,6 +38,7 @@ def minimise_lbfgs(
     params: Sequence[torch.Tensor],
     iterations: int,
     on_nonfinite: Callable[[str], None] | None = None,
+    on_evaluation: Callable[[int, float, float], None] | None = None,
 ) -> dict[str, Any]:
     """Minimise ``objective()`` over ``params`` in place with strong-Wolfe L-BFGS; on return
     the parameters are the best seen.
@@ -42,6 +49,9 @@ def minimise_lbfgs(
         (torch's default ratio).
     :param on_nonfinite: called with the reason each time the objective or its gradient is
         not finite.
+    :param on_evaluation: called after each finite evaluation with the number of evaluations
+        so far (non-finite ones included), the loss and the best loss so far; for progress
+        reports, it only reads them (the optimisation is the same with or without it).
     :return: ``losses`` (every finite evaluation), ``seconds``, ``nonfinite`` (how many
         evaluations were not finite) and ``best_loss``.
     """
@@ -64,9 +74,11 @@ def minimise_lbfgs(
         losses.append(value)
         if value < best[0]:
             best = (value, [p.detach().clone() for p in params])
+        if on_evaluation is not None:
+            on_evaluation(len(losses) + nonfinite, value, best[0])
         return loss
 
-    evaluations = iterations * 5 // 4
+    evaluations = max_evaluations(iterations)
     while iterations > 0 and evaluations > 0:
         optimizer = torch.optim.LBFGS(
             params, lr=1.0, max_iter=iterations, max_eval=evaluations, line_search_fn="strong_wolfe"

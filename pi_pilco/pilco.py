@@ -34,8 +34,9 @@ from pi_pilco.env_interface import (
 )
 from pi_pilco.gp import GPDynamicsModel
 from pi_pilco.moments import gp_moment_match, rollout
-from pi_pilco.optimisation import minimise_lbfgs, minimise_with_restarts
+from pi_pilco.optimisation import max_evaluations, minimise_lbfgs, minimise_with_restarts
 from pi_pilco.policies import LinearPolicy, PILCOPolicy, RBFPolicy, make_policy
+from pi_pilco.progress import Progress, progress_bars
 from pi_pilco.rollouts import Actor, random_actor, run_episode, sample_resets
 from pi_pilco.settings import PILCOSettings, SettingsAttributes
 from pi_pilco.threads import torch_threads
@@ -63,7 +64,8 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
         id, or a VecEnv holding one env.
     :param policy_kwargs: keyword arguments of the policy (e.g. ``n_basis``).
     :param tensorboard_log: TensorBoard log folder, or None.
-    :param verbose: 0 silent, 1 one table per iteration, 2 debug.
+    :param verbose: 0 silent, 1 one table per iteration and a progress line every 10 s of a
+        policy optimisation, 2 debug.
     :param seed: seed of numpy, torch, the env and the policy initialisation.
     :param device: only ``"cpu"`` (GP linear algebra in float64).
     :raises ValueError: for a bad setting, naming it and its value.
@@ -141,6 +143,8 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
         self.pi_units: dict[str, Any] | None = None if env is None else pi_units_of(env)
         #: context of the env in the last :meth:`learn` (Π envs), None before or for natural envs
         self.training_context: dict[str, float] | None = None
+        # progress reports of the learn in progress (None outside learn)
+        self._progress: Progress | None = None
         if _init_setup_model:
             self._setup_model()
 
@@ -318,17 +322,30 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
         initialisations (drawn around all data so far); keep the best predicted return."""
         params = list(self.policy.parameters())
         restarts = self.settings.policy_restarts
-        return minimise_with_restarts(self._lbfgs_policy, params, self._initialise_policy, restarts)
+        runs = iter(range(1, restarts + 2))
 
-    def _lbfgs_policy(self) -> dict[str, Any]:
-        """L-BFGS on the predicted return; a NaN/inf objective restores the best parameters."""
+        def minimise() -> dict[str, Any]:
+            return self._lbfgs_policy(f"policy {next(runs)}/{restarts + 1}")
+
+        return minimise_with_restarts(minimise, params, self._initialise_policy, restarts)
+
+    def _lbfgs_policy(self, label: str = "policy") -> dict[str, Any]:
+        """L-BFGS on the predicted return; a NaN/inf objective restores the best parameters.
+
+        :param label: name of this optimisation in the progress reports.
+        """
+        progress = self._progress
+        iterations = self.settings.policy_iterations
+        if progress is not None:
+            progress.start_optimisation(label, max_evaluations(iterations))
         return minimise_lbfgs(
             lambda: self.predict_trajectory(exploration=True)[2].sum(),
             list(self.policy.parameters()),
-            self.settings.policy_iterations,
+            iterations,
             on_nonfinite=lambda why: self.logger.log(
                 f"PiPILCO: non-finite policy objective ({why}); kept the best"
             ),
+            on_evaluation=None if progress is None else progress.evaluation,
         )
 
     # ------------------------------------------------------------------ learn
@@ -349,21 +366,26 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
         :param log_interval: dump the logs every ``log_interval`` PILCO iterations.
         :param tb_log_name: name of the TensorBoard run.
         :param reset_num_timesteps: start the step count (and run folder) anew.
-        :param progress_bar: show a progress bar over env steps (tqdm + rich).
+        :param progress_bar: show a progress bar over env steps (tqdm + rich); its
+            description shows the GP fit and the policy optimisation's evaluations and
+            predicted return (so does any ``ProgressBarCallback`` in ``callback``).
         :return: the trained model.
 
         Torch runs with ``n_threads`` threads during the call; the caller's count is restored
         afterwards, also when training raises.
         """
         with torch_threads(self.settings.n_threads):
-            return self._learn(
-                total_timesteps,
-                callback,
-                log_interval,
-                tb_log_name,
-                reset_num_timesteps,
-                progress_bar,
-            )
+            try:
+                return self._learn(
+                    total_timesteps,
+                    callback,
+                    log_interval,
+                    tb_log_name,
+                    reset_num_timesteps,
+                    progress_bar,
+                )
+            finally:
+                self._progress = None  # the bars close with the training
 
     def _learn(
         self: SelfPiPILCO,
@@ -379,6 +401,11 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )
         callback.on_training_start(locals(), globals())
+        # the progress bar's description shows the GP fit and the policy optimisation
+        progress = Progress(
+            progress_bars(callback), self.logger, self.verbose, self.settings.horizon
+        )
+        self._progress = progress
         assert self.env is not None
         # the env was reset: its context (and so Φ_Π⁻¹ for the cost) is the training context
         self._set_cost()
@@ -393,6 +420,8 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
             if self.n_episodes < self.settings.n_random_episodes:
                 stats, keep_going = self._run_episode(callback, self._random_actor())
             else:
+                episode = self.n_episodes + 1
+                progress.show(f"episode {episode}: fitting the GP on {len(self.inputs)} points")
                 info["gp"] = self.dynamics.fit(
                     self.inputs, self.targets, iterations=self.settings.gp_iterations
                 )
@@ -401,6 +430,8 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
                 info["opt"] = self._optimise_policy()
                 with torch.no_grad():
                     info["prediction"] = self.predict_trajectory()
+                predicted = self.settings.horizon - info["opt"]["best_loss"]
+                progress.show(f"episode {episode}: predicted return {predicted:.2f}, running")
                 stats, keep_going = self._run_episode(callback, self._policy_action)
             callback.on_rollout_end()
             record = log_iteration(self, self.n_episodes, stats, info)

@@ -855,3 +855,54 @@ def test_learn_runs_on_n_threads_and_restores_the_callers_count(two_threads):
 def test_n_threads_is_validated(bad):
     with pytest.raises(ValueError, match="n_threads must be a positive integer, or None"):
         PILCOSettings(n_threads=bad)
+
+
+class FakeBar:
+    def __init__(self):
+        self.descriptions = []
+
+    def set_description(self, text, refresh=True):
+        self.descriptions.append(text)
+
+    def update(self, n):
+        pass
+
+    def refresh(self):
+        pass
+
+    def close(self):
+        pass
+
+
+def test_progress_bar_shows_the_gp_fit_and_the_policy_optimisation():
+    from stable_baselines3.common.callbacks import CallbackList, ProgressBarCallback
+
+    class RecordingBar(ProgressBarCallback):
+        def _on_training_start(self):
+            self.pbar = FakeBar()
+
+    bar = RecordingBar()
+    plain = small_model(pendulum(), policy_restarts=1).learn(STEPS)
+    model = small_model(pendulum(), policy_restarts=1)
+    model.learn(STEPS, callback=CallbackList([StopAt(10**6), bar]))
+    seen = bar.pbar.descriptions
+    assert "episode 2: fitting the GP on 5 points" in seen
+    assert "optimising policy 1/2: evaluation 0/3" in seen
+    fresh = "optimising policy 2/2: evaluation 1/3, predicted return"
+    assert any(d.startswith(fresh) for d in seen)
+    assert any(d.startswith("episode 3: predicted return") for d in seen)
+    # the reports only read the optimisation
+    assert [h["predicted_return"] for h in model.history[1:]] == [
+        h["predicted_return"] for h in plain.history[1:]
+    ]
+    assert model._progress is None  # no reports outside learn
+    model._lbfgs_policy()
+
+
+def test_verbose_logs_the_policy_optimisation(monkeypatch, capsys):
+    import pi_pilco.progress
+
+    monkeypatch.setattr(pi_pilco.progress, "LOG_EVERY_S", 0.0)
+    small_model(pendulum(), verbose=1).learn(20)
+    out = capsys.readouterr().out
+    assert "PiPILCO: optimising policy 1/1: evaluation 1/3, predicted return" in out
