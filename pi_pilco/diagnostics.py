@@ -8,9 +8,40 @@ import numpy as np
 import torch
 
 if TYPE_CHECKING:
+    from pi_pilco.gp import GPDynamicsModel
     from pi_pilco.pilco import PiPILCO
 
-__all__ = ["log_iteration", "prediction_figure"]
+__all__ = ["heldout_errors", "log_iteration", "prediction_figure"]
+
+
+def heldout_errors(
+    dynamics: GPDynamicsModel, inputs: np.ndarray, targets: np.ndarray
+) -> dict[str, float]:
+    """One-step prediction errors of the fitted GP on transitions it was not fitted on (a new
+    episode's, before they join the data), per output ``a``.
+
+    Computed without gradients from the posterior the policy objective used; nothing is
+    refitted, so training is unchanged.
+
+    :param dynamics: the fitted GP.
+    :param inputs: ``(n, D + F)`` observation-action pairs.
+    :param targets: ``(n, E)`` the observed state increments, in model units.
+    :return: ``heldout_rmse_out{a}`` (root mean squared error of the posterior mean, in model
+        units) and ``heldout_nll_out{a}`` (mean negative log predictive density per point,
+        with the noise variance), for each output.
+    """
+    with torch.no_grad():
+        mean, var = dynamics.predict(inputs, include_noise=True)  # (E, n)
+        y = torch.as_tensor(targets, dtype=mean.dtype).T
+        err2 = (y - mean) ** 2
+        var = var.clamp_min(1e-300)
+        rmse = err2.mean(1).sqrt()
+        nll = (0.5 * (torch.log(2 * torch.pi * var) + err2 / var)).mean(1)
+    out: dict[str, float] = {}
+    for a in range(len(rmse)):
+        out[f"heldout_rmse_out{a}"] = float(rmse[a])
+        out[f"heldout_nll_out{a}"] = float(nll[a])
+    return out
 
 
 def prediction_figure(
@@ -72,6 +103,7 @@ def log_iteration(
         "episodes": float(model.n_episodes),
         "timesteps": float(model.num_timesteps),
         "real_return": stats["model_step_return"],
+        "real_return_model_cost": stats["model_cost_return"],
         "env_return": stats["env_return"],
         "n_data": float(len(model.inputs)),
     }
@@ -79,7 +111,15 @@ def log_iteration(
     logger.record("pilco/episodes", model.n_episodes)
     logger.record("pilco/n_data", len(model.inputs))
     logger.record("pilco/real_return", stats["model_step_return"])
+    logger.record("pilco/real_return_model_cost", stats["model_cost_return"])
     logger.record("rollout/episode_return", stats["env_return"])
+    a = 0
+    while f"heldout_rmse_out{a}" in stats:
+        for kind in ("rmse", "nll"):
+            value = stats[f"heldout_{kind}_out{a}"]
+            logger.record(f"gp/out{a}/heldout_{kind}", value)
+            record[f"heldout_{kind}_out{a}"] = value
+        a += 1
     if "gp" in info:
         report = info["gp"]
         for a in range(report.lengthscales.shape[0]):
@@ -116,9 +156,10 @@ def log_iteration(
             record["restart_won"] = won
     if "prediction" in info:
         # predicted_return covers the horizon; this covers the real episode's model steps,
-        # the same steps as real_return (they differ when episode and horizon differ)
+        # the same steps as real_return and real_return_model_cost (the prediction runs over
+        # max(horizon, episode model steps); an episode cut short counts its steps only)
         costs = info["prediction"][2]
-        steps = min(len(costs), model.control_steps // model.settings.action_repeat)
+        steps = min(len(costs), len(model._last_trajectory) - 1)
         episode_return = float(steps - costs[:steps].sum())
         logger.record("pilco/predicted_episode_return", episode_return)
         record["predicted_episode_return"] = episode_return

@@ -23,7 +23,7 @@ from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import VecEnv
 
 from pi_pilco.angles import AngleLayout, initial_state, model_states
-from pi_pilco.diagnostics import log_iteration
+from pi_pilco.diagnostics import heldout_errors, log_iteration
 from pi_pilco.env_interface import (
     EnvCost,
     check_angle_scale,
@@ -246,18 +246,35 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
         """One real episode; adds its transitions to the data. Returns stats, keep-going flag."""
         episode = run_episode(self, callback, act, self.settings.action_repeat, self.control_steps)
         states = model_states(episode.observations, self.angle_layout, self.init_mean)
-        if len(episode.actions):
-            pairs = np.hstack([episode.observations[:-1], episode.actions])
-            self.inputs = np.concatenate([self.inputs, pairs])
-            self.targets = np.concatenate([self.targets, states[1:] - states[:-1]])
-        self.n_episodes += 1
-        self._last_trajectory = states
         stats = {
             "env_return": episode.env_return,
             "model_step_return": episode.model_step_return,
+            "model_cost_return": self._model_cost_return(episode.observations),
             "env_steps": float(episode.env_steps),
         }
+        if len(episode.actions):
+            pairs = np.hstack([episode.observations[:-1], episode.actions])
+            deltas = states[1:] - states[:-1]
+            if self.dynamics.is_fitted:
+                # held out: the GP was fitted before this episode's transitions joined the data
+                stats.update(heldout_errors(self.dynamics, pairs, deltas))
+            self.inputs = np.concatenate([self.inputs, pairs])
+            self.targets = np.concatenate([self.targets, deltas])
+        self.n_episodes += 1
+        self._last_trajectory = states
         return stats, episode.keep_going
+
+    def _model_cost_return(self, observations: np.ndarray) -> float:
+        """The real episode's return under the model's own cost: ``Σ 1 - c(o_t)`` over the
+        observations after each model step (natural units through the same :class:`EnvCost`
+        as the predicted return), so that it compares with the predicted episode return
+        whatever the env's reward is."""
+        assert self.cost is not None
+        obs = torch.as_tensor(observations[1:], dtype=DTYPE)
+        zero = torch.zeros(obs.shape[1], obs.shape[1], dtype=DTYPE)
+        with torch.no_grad():
+            costs = [float(self.cost.expected_cost(o, zero)) for o in obs]
+        return float(len(costs) - sum(costs))
 
     def _random_actor(self) -> Actor:
         """Uniformly random actions for one episode, each held ``random_action_hold`` steps."""
@@ -429,7 +446,10 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
                     self._initialise_policy()
                 info["opt"] = self._optimise_policy()
                 with torch.no_grad():
-                    info["prediction"] = self.predict_trajectory()
+                    # for the logs: over the horizon and at least the real episode's model
+                    # steps (the steps of real_return); the objective keeps the horizon
+                    steps = self.control_steps // self.settings.action_repeat
+                    info["prediction"] = self.predict_trajectory(max(self.settings.horizon, steps))
                 predicted = self.settings.horizon - info["opt"]["best_loss"]
                 progress.show(f"episode {episode}: predicted return {predicted:.2f}, running")
                 stats, keep_going = self._run_episode(callback, self._policy_action)

@@ -68,7 +68,8 @@ class PILCOSettings:
         policy objective, ``E[c] + b·std[c]`` per step (MATLAB PILCO's ``cost.expl``; Deisenroth
         suggests ``b = -0.2``). Negative values favour predicted states whose cost is uncertain
         (a state distribution spread across the cost's edge), an exploration bonus; 0 is the
-        plain expected cost. Predicted returns are logged without it.
+        plain expected cost. ``pilco/predicted_episode_return`` is logged without it;
+        ``pilco/predicted_return`` (``horizon`` − the objective) includes it.
     :param initial_state_samples: resets sampled to estimate the initial state distribution.
     :param checkpoint: recompute rollout steps in the backward pass (memory O(one step)).
     :param angle_observations: ``(cos index, sin index)`` of each angle held in the observation

@@ -509,6 +509,9 @@ def test_tensorboard_tags(tmp_path):
         "pilco/predicted_return",
         "pilco/predicted_episode_return",
         "pilco/real_return",
+        "pilco/real_return_model_cost",
+        "gp/out0/heldout_rmse",
+        "gp/out2/heldout_nll",
         "pilco/policy_loss",
         "pilco/n_data",
         "time/policy_opt_seconds",
@@ -906,3 +909,52 @@ def test_verbose_logs_the_policy_optimisation(monkeypatch, capsys):
     small_model(pendulum(), verbose=1).learn(20)
     out = capsys.readouterr().out
     assert "PiPILCO: optimising policy 1/1: evaluation 1/3, predicted return" in out
+
+
+def test_real_return_under_the_model_cost_matches_the_predicted_episode_return_steps():
+    """The pendulum's reward is 1 - the saturating cost: its return under the model's cost is
+    the reward return. With a custom cost they differ, and the model-cost return is the one
+    on the scale of the predicted return. The predicted episode return covers the episode's
+    model steps even past the horizon."""
+    horizons = []
+    model = small_model(pendulum(), horizon=3, episode_steps=10)  # 5 model steps
+    original = model._predict_trajectory
+
+    def spy(horizon, exploration):
+        horizons.append((horizon, exploration))
+        return original(horizon, exploration)
+
+    model._predict_trajectory = spy
+    model.learn(30)
+    for record in model.history:
+        assert record["real_return_model_cost"] == pytest.approx(record["real_return"], abs=1e-5)
+    assert set(horizons) == {(None, True), (5, False)}  # the objective keeps the horizon
+    with torch.no_grad():  # as in learn: the last iteration's prediction
+        means, _, costs = model.predict_trajectory(5)
+    last = model.history[-1]
+    assert last["predicted_episode_return"] == float(5 - costs.sum())
+    assert len(means) == 6
+
+    target = np.array([1.0, 0.0, 0.0])  # hanging down: another cost than the env's reward
+    custom = small_model(pendulum(False), cost_target=target, cost_weight=np.eye(3)).learn(20)
+    first = custom.history[0]
+    states = custom._last_trajectory[1:]
+    expected = sum(float(np.exp(-0.5 * np.sum((s - target) ** 2))) for s in states)
+    assert first["real_return_model_cost"] != pytest.approx(first["real_return"], abs=0.1)
+    assert custom.history[-1]["real_return_model_cost"] == pytest.approx(expected, rel=1e-6)
+
+
+def test_heldout_one_step_errors_of_the_gp_on_each_new_episode():
+    model = small_model(pendulum()).learn(STEPS)  # 1 random + 2 learned episodes of 5 steps
+    assert "heldout_rmse_out0" not in model.history[0]  # no GP before the first episode
+    last = model.history[-1]
+    # the GP of the last iteration was fitted before the last episode's 5 transitions joined
+    with torch.no_grad():
+        mean, var = model.dynamics.predict(model.inputs[-5:], include_noise=True)
+    y = torch.as_tensor(model.targets[-5:]).T
+    for a in range(model.state_dim):
+        rmse = float(((y[a] - mean[a]) ** 2).mean().sqrt())
+        assert last[f"heldout_rmse_out{a}"] == pytest.approx(rmse, rel=1e-12)
+        nll = 0.5 * (torch.log(2 * torch.pi * var[a]) + (y[a] - mean[a]) ** 2 / var[a])
+        assert last[f"heldout_nll_out{a}"] == pytest.approx(float(nll.mean()), rel=1e-12)
+    assert f"heldout_rmse_out{model.state_dim}" not in last
