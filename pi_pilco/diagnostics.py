@@ -11,7 +11,7 @@ if TYPE_CHECKING:
     from pi_pilco.gp import GPDynamicsModel
     from pi_pilco.pilco import PiPILCO
 
-__all__ = ["heldout_errors", "log_iteration", "prediction_figure"]
+__all__ = ["heldout_errors", "log_iteration", "prediction_figure", "state_names"]
 
 
 def heldout_errors(
@@ -44,8 +44,52 @@ def heldout_errors(
     return out
 
 
+def state_names(model: PiPILCO) -> tuple[list[str], str]:
+    """Labels of the model state's entries and the name of their units.
+
+    The observation names are the env's declared ones (its Π units when wrapped in
+    :class:`~pi_mdp.PiMDPWrapper`, else ``metadata["units"]`` of the unwrapped env), ``obs[i]``
+    when it declares none that fit; with ``angle_observations`` a cosine-sine pair is one
+    angle (``cos_theta`` → ``theta``).
+
+    :return: one label per state entry (natural ones with their unit in brackets) and
+        ``"Π units"`` or ``"natural units"``.
+    """
+    obs_dim = model.policy.obs_dim
+    units: Any = None
+    if model.pi_units is not None:
+        units = model.pi_units
+    elif model.env is not None:
+        units = getattr(model.env.get_attr("unwrapped")[0], "metadata", {}).get("units")
+    observation = units.get("observation") if isinstance(units, dict) else None
+    if isinstance(observation, dict) and len(observation) == obs_dim:
+        pi = model.pi_units is not None
+        names = [f"{k} (Π)" if pi else f"{k} [{u}]" for k, u in observation.items()]
+        raw = list(observation)
+    else:
+        names = raw = [f"obs[{i}]" for i in range(obs_dim)]
+    kind = "natural units" if model.pi_units is None else "Π units"
+    layout = model.angle_layout
+    if layout is None:
+        return names, kind
+    cosines = {c: s for c, s in layout.pairs}
+    labels = []
+    for j in layout.state_from_obs:
+        if j in cosines:
+            cos, sin = raw[j], raw[cosines[j]]
+            angle = cos[4:] if cos.startswith("cos_") else f"angle of ({cos}, {sin})"
+            labels.append(f"{angle} [rad]")  # an angle is the same in both units
+        else:
+            labels.append(names[j])
+    return labels, kind
+
+
 def prediction_figure(
-    means: torch.Tensor, covs: torch.Tensor, real: np.ndarray, names: list[str]
+    means: torch.Tensor,
+    covs: torch.Tensor,
+    real: np.ndarray,
+    names: list[str],
+    title: str | None = None,
 ) -> Any:
     """Predicted state distribution (mean ± 2 std) against the real trajectory, per dimension.
 
@@ -53,6 +97,7 @@ def prediction_figure(
     :param covs: predicted covariances ``(H+1, D, D)``.
     :param real: observed trajectory ``(T, D)`` in the same units.
     :param names: one label per dimension.
+    :param title: title of the figure (e.g. the units), or None.
     """
     import matplotlib
 
@@ -71,6 +116,8 @@ def prediction_figure(
         ax.set_title(names[d], fontsize=9)
         ax.set_xlabel("model step")
     axes[0][0].legend(fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return fig
 
@@ -165,10 +212,12 @@ def log_iteration(
         record["predicted_episode_return"] = episode_return
     if "prediction" in info and plots:
         means, covs, _ = info["prediction"]
-        names = [f"obs[{i}]" for i in range(means.shape[1])]
+        names, kind = state_names(model)
+        title = f"predicted (mean ± 2σ) and real model state, in {kind}"
+        figure = prediction_figure(means, covs, model._last_trajectory, names, title)
         logger.record(
             "pilco/predicted_state",
-            Figure(prediction_figure(means, covs, model._last_trajectory, names), close=True),
+            Figure(figure, close=True),
             exclude=("stdout", "log", "json", "csv"),
         )
     return record

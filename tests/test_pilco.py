@@ -958,3 +958,27 @@ def test_heldout_one_step_errors_of_the_gp_on_each_new_episode():
         nll = 0.5 * (torch.log(2 * torch.pi * var[a]) + (y[a] - mean[a]) ** 2 / var[a])
         assert last[f"heldout_nll_out{a}"] == pytest.approx(float(nll.mean()), rel=1e-12)
     assert f"heldout_rmse_out{model.state_dim}" not in last
+
+
+def test_state_plots_use_the_declared_names_and_say_the_units():
+    from pi_pilco.diagnostics import prediction_figure, state_names
+
+    assert state_names(small_model(pendulum())) == (
+        ["cos_theta (Π)", "sin_theta (Π)", "theta_dot (Π)"],
+        "Π units",
+    )
+    assert state_names(small_model(pendulum(False))) == (
+        ["cos_theta [1]", "sin_theta [1]", "theta_dot [rad/s]"],
+        "natural units",
+    )
+    cartpole = small_model(gym.make("pi_mdp/CartpoleSwingup-v0"), angle_observations=[[1, 2]])
+    assert state_names(cartpole) == (
+        ["x [m]", "theta [rad]", "x_dot [m/s]", "theta_dot [rad/s]"],
+        "natural units",
+    )
+    bare = small_model(gym.make("Pendulum-v1"), cost_target=[1, 0, 0], cost_weight=np.eye(3))
+    assert state_names(bare) == (["obs[0]", "obs[1]", "obs[2]"], "natural units")
+    means, covs = torch.zeros(4, 2, dtype=torch.float64), torch.zeros(4, 2, 2, dtype=torch.float64)
+    fig = prediction_figure(means, covs, np.zeros((4, 2)), ["a (Π)", "b (Π)"], "in Π units")
+    assert fig._suptitle.get_text() == "in Π units"
+    assert [ax.get_title() for ax in fig.axes] == ["a (Π)", "b (Π)"]
