@@ -130,19 +130,26 @@ def algo_config(algo: str, system: str, override: dict[str, Any] | None = None) 
     return merged
 
 
+#: the keys of a PILCO config's "model" section besides the settings (the sweep sets the
+#: seed, the log folder and the device itself)
+PILCO_MODEL_EXTRA = frozenset({"policy_kwargs", "verbose"})
+#: model keys whose values can only be checked against an env (its observation size)
+_PILCO_ENV_KEYS = frozenset({"policy_kwargs", "cost_target", "cost_weight", "angle_observations"})
+
+
+def _pilco_model_keys() -> frozenset[str]:
+    from pi_pilco import PILCOSettings
+
+    return frozenset(PILCOSettings.names()) | PILCO_MODEL_EXTRA
+
+
 def _check_pilco(cfg: dict[str, Any], name: str) -> None:
-    import inspect
-
-    from pi_pilco import PiPILCO
-
     unknown = set(cfg) - PILCO_SECTIONS
     if unknown:
         raise ConfigError(
             f"{name}: unknown section(s) {sorted(unknown)}; valid: {sorted(PILCO_SECTIONS)}"
         )
-    # the sweep sets the seed, the log folder and the device itself
-    set_here = {"self", "policy", "env", "seed", "tensorboard_log", "device", "_init_setup_model"}
-    params = set(inspect.signature(PiPILCO.__init__).parameters) - set_here
+    params = _pilco_model_keys()
     bad = set(cfg.get("model", {})) - params
     if bad:
         raise ConfigError(
@@ -212,15 +219,16 @@ def check_sb3_values(algo: str, system: str, cfg: dict[str, Any], name: str) -> 
 
 
 def check_pilco_values(cfg: dict[str, Any], name: str) -> None:
-    """Build the PiPILCO a PILCO config describes, so that a bad value (``horizon: abc``)
-    fails now, naming the override, rather than when its cell starts training.
+    """Check a PILCO config's values, so that a bad value (``horizon: abc``) fails now,
+    naming the override, rather than when its cell starts training.
+
+    The settings are validated by :class:`~pi_pilco.PILCOSettings` alone; the PiPILCO is built
+    on the config's env only when a value depends on the env (``policy_kwargs``, the cost, the
+    angle pairs: they are checked against the observation size).
 
     :raises ConfigError: naming the section and the error.
     """
-    import gymnasium as gym
-
-    import pi_mdp  # noqa: F401  (registers the envs)
-    from pi_pilco import PiPILCO
+    from pi_pilco import PILCOSettings
 
     train, ev = cfg.get("train", {}), cfg.get("eval", {})
     for section, key in (("train", "max_episodes"), ("eval", "n_episodes"), ("eval", "steps")):
@@ -233,8 +241,19 @@ def check_pilco_values(cfg: dict[str, Any], name: str) -> None:
     target = train.get("success_target")
     if not isinstance(target, int | float) or not 0 < target <= 1:
         raise ConfigError(f"{name}: train.success_target must be in (0, 1], got {target!r}")
+    model = cfg.get("model", {})
+    verbose = model.get("verbose", 0)
+    if not isinstance(verbose, int) or isinstance(verbose, bool) or verbose < 0:
+        raise ConfigError(f"{name}: model: verbose must be an integer >= 0, got {verbose!r}")
     try:
-        PiPILCO("RBFPolicy", gym.make(cfg["env"]), **cfg.get("model", {}))
+        PILCOSettings.from_dict(model)
+        if _PILCO_ENV_KEYS & set(model):
+            import gymnasium as gym
+
+            import pi_mdp  # noqa: F401  (registers the envs)
+            from pi_pilco import PiPILCO
+
+            PiPILCO("RBFPolicy", gym.make(cfg["env"]), **model)
     except (TypeError, ValueError) as err:
         raise ConfigError(f"{name}: model: {err}") from err
 
