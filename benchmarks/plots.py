@@ -192,19 +192,15 @@ def equivariance(data: dict[str, Any], system: str) -> Any:
 
 def _monitor_curve(folder: Path, dt: float) -> tuple[list[float], list[float]]:
     """Episode returns of SB3's Monitor files against cumulative interaction seconds (all
-    parallel envs together, in the order the episodes ended)."""
-    import csv
+    parallel envs together, in the order the episodes ended: SB3's ``load_results`` puts
+    every file on one wall clock)."""
+    from stable_baselines3.common.monitor import load_results
 
-    episodes = []
-    for path in sorted(folder.glob("*monitor.csv")):
-        with open(path) as fh:
-            next(fh)  # Monitor's JSON header line
-            episodes += [
-                (float(row["t"]), float(row["r"]), int(row["l"])) for row in csv.DictReader(fh)
-            ]
-    episodes.sort()
-    steps = np.cumsum([length for _, _, length in episodes])
-    returns = np.array([r for _, r, _ in episodes])
+    if not any(folder.glob("*monitor.csv")):
+        return [], []
+    episodes = load_results(str(folder))
+    steps = np.cumsum(episodes["l"].to_numpy())
+    returns = episodes["r"].to_numpy(dtype=float)
     if len(returns) >= 10:  # trailing mean of 10 episodes, plotted where its window ends
         returns = np.convolve(returns, np.ones(10) / 10, mode="valid")
         steps = steps[9:]

@@ -25,3 +25,21 @@ def test_heatmap_titles_count_seeds_in_words():
     fig = heatmaps(agg, "pendulum")
     titles = sorted(ax.get_title() for ax in fig.axes if ax.get_title())
     assert titles == ["PILCO (natural) (1 seed)", "Π-PILCO (3 seeds)"]
+
+
+def test_learning_curve_orders_parallel_envs_on_one_clock(tmp_path):
+    """Two Monitor files started 100 s apart: episodes are ordered by when they ended."""
+    from benchmarks.plots import _monitor_curve
+
+    for name, t_start, rows in (
+        ("0", 1000.0, [(1.0, 10, 5.0), (2.0, 20, 150.0)]),
+        ("1", 1100.0, [(3.0, 30, 1.0)]),
+    ):
+        lines = [f'#{{"t_start": {t_start}, "env_id": "x"}}', "r,l,t"]
+        lines += [f"{r},{n},{t}" for r, n, t in rows]
+        (tmp_path / f"{name}.monitor.csv").write_text("\n".join(lines) + "\n")
+    seconds, returns = _monitor_curve(tmp_path, dt=0.5)
+    # ended at 1005 s (r=1, 10 steps), 1101 s (r=3, 30 steps), 1150 s (r=2, 20 steps)
+    assert returns == [1.0, 3.0, 2.0]
+    assert seconds == [5.0, 20.0, 30.0]
+    assert _monitor_curve(tmp_path / "none", dt=0.5) == ([], [])
