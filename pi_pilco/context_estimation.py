@@ -35,7 +35,7 @@ import torch
 
 from pi_mdp import PiTransform, buckingham
 from pi_pilco.gp import GPDynamicsModel
-from pi_pilco.gp.posterior import posterior, se_kernel
+from pi_pilco.gp.posterior import posterior, predictive, se_kernel
 from pi_pilco.optimisation import minimise_lbfgs
 
 __all__ = ["GPContextEstimator"]
@@ -171,7 +171,6 @@ class GPContextEstimator:
                     f"GPContextEstimator: bounds[{name!r}] must be 0 < low < high, got {pair!r}"
                 )
         self.training_context = {k: float(v) for k, v in training_context.items()}
-        self.transform.context_vector(self.training_context)  # validates
         self._names = names
         self._est_idx = [names.index(n) for n in self.estimate]
         self._obs_exp = torch.as_tensor(self.transform.observation_exponents, dtype=DTYPE)
@@ -180,7 +179,9 @@ class GPContextEstimator:
         time_basis = buckingham({"dt": "s"}, spec.context, spec.repeating)
         exps = time_basis.groups["dt"].exponents
         self._time_exp = torch.tensor([float(exps.get(n, 0)) for n in names], dtype=DTYPE)
-        self._log_train = torch.log(self.transform_vector(self.training_context))
+        self._log_train = torch.log(
+            torch.as_tensor(self.transform.context_vector(self.training_context))  # validates
+        )
         self._state_obs = (
             list(range(self._obs_exp.shape[0]))
             if self.layout is None
@@ -189,10 +190,6 @@ class GPContextEstimator:
         self.reset(self.training_context)
 
     # ------------------------------------------------------------------ protocol
-
-    def transform_vector(self, context: Mapping[str, float]) -> torch.Tensor:
-        """The context as a float64 vector in the units' declaration order."""
-        return torch.as_tensor([float(context[n]) for n in self._names], dtype=DTYPE)
 
     def reset(self, prior: Mapping[str, float]) -> None:
         """Forget all transitions and start from ``prior`` (held values: ``fixed`` wins).
@@ -203,8 +200,7 @@ class GPContextEstimator:
         if missing:
             raise ValueError(f"GPContextEstimator.reset: the prior lacks {missing}")
         self._prior = {n: float(prior[n]) for n in self._names} | self.fixed
-        self.transform.context_vector(self._prior)
-        self._log_prior = torch.log(self.transform_vector(self._prior))
+        self._log_prior = torch.log(torch.as_tensor(self.transform.context_vector(self._prior)))
         self._theta = self._log_prior[self._est_idx].clone()
         self._log_error = self._log_error0.clone()
         self._inputs: list[np.ndarray] = []
@@ -324,16 +320,10 @@ class GPContextEstimator:
         log_n = -0.5 * ((delta_pi - mean).pow(2) / var + var.log() + _LOG_2PI)
         return log_n.sum() + delta_pi.shape[0] * log_k_z.sum()
 
-    def _kernel(self, x_pi: torch.Tensor) -> torch.Tensor:
-        mp = self._posterior
-        return se_kernel(x_pi, mp.X, mp.lengthscales, mp.signal_variance)  # (E, W, n)
-
     def _predict(self, x_pi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """GP predictive mean and variance (noise included) at Π inputs, ``(W, E)``."""
         mp = self._posterior
-        k = self._kernel(x_pi)
-        mean = (k @ mp.beta[:, :, None])[..., 0]
-        var = mp.signal_variance[:, None] - ((k @ mp.iK) * k).sum(-1)
+        mean, var = predictive(mp, x_pi)
         var = var.clamp_min(1e-12) + mp.noise_variance[:, None]
         return mean.mT, var.mT
 

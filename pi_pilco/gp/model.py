@@ -33,7 +33,7 @@ import torch
 from torch import Tensor
 
 from pi_pilco.gp.gpytorch_model import BatchGP, InducingKernel, linalg_settings
-from pi_pilco.gp.posterior import posterior, se_kernel
+from pi_pilco.gp.posterior import posterior, predictive
 from pi_pilco.gp.training import train
 from pi_pilco.moments.gp0 import GPMomentParams
 
@@ -324,10 +324,7 @@ class GPDynamicsModel:
         """
         mp = self.moment_params()
         assert mp.iK is not None and mp.noise_variance is not None  # a GP's posterior has both
-        xs = _as_matrix("Xstar", Xstar, self.input_dim)
-        k = se_kernel(xs, mp.X, mp.lengthscales, mp.signal_variance)  # (E, m, n)
-        mean = (k @ mp.beta[:, :, None])[..., 0]
-        var = mp.signal_variance[:, None] - ((k @ mp.iK) * k).sum(-1)
+        mean, var = predictive(mp, _as_matrix("Xstar", Xstar, self.input_dim))
         if include_noise:
             var = var + mp.noise_variance[:, None]
         return mean, var

@@ -15,7 +15,7 @@ from torch import Tensor
 
 from pi_pilco.moments.gp0 import GPMomentParams
 
-__all__ = ["JITTERS", "GPFitError", "cholesky_with_jitter", "posterior", "se_kernel"]
+__all__ = ["JITTERS", "GPFitError", "cholesky_with_jitter", "posterior", "predictive", "se_kernel"]
 
 DTYPE = torch.float64
 #: Relative jitters tried (times the signal variance) when a Cholesky factorisation fails.
@@ -115,3 +115,17 @@ def posterior(
     xz, jitter = (x if z is None else z).clone(), torch.tensor(jit, dtype=DTYPE)
     args = (xz, torch.stack(beta), torch.stack(ik), ls.clone(), sv.clone(), sn.clone(), jitter)
     return GPMomentParams(*args, sparse=z is not None)
+
+
+def predictive(mp: GPMomentParams, x: Tensor) -> tuple[Tensor, Tensor]:
+    """Posterior mean and latent variance ``(E, m)`` of ``mp`` at deterministic inputs
+    ``x (m, D)``, differentiable in ``x`` (noise not included).
+
+    :param mp: a GP's posterior (with ``iK``), e.g. :meth:`GPDynamicsModel.moment_params`.
+    :param x: test inputs.
+    """
+    assert mp.iK is not None, "an RBF network has no predictive variance"
+    k = se_kernel(x, mp.X, mp.lengthscales, mp.signal_variance)  # (E, m, n)
+    mean = (k @ mp.beta[:, :, None])[..., 0]
+    var = mp.signal_variance[:, None] - ((k @ mp.iK) * k).sum(-1)
+    return mean, var
