@@ -8,7 +8,7 @@ measured context, and both episodes' last states are judged by the strict criter
 single episode per context: an indication, not the 100-episode evaluation of pi-bench).
 
 Usage: ``python -m benchmarks.bench_context_estimation [--model cell/model.zip] [--grid 11]
-[--out benchmarks/results/context_estimation.json]``
+[--window 20] [--iterations 2] [--out benchmarks/results/context_estimation.json]``
 """
 
 from __future__ import annotations
@@ -78,7 +78,8 @@ def main() -> None:
     parser.add_argument("--model", default=MODEL)
     parser.add_argument("--grid", type=int, default=11, help="points per axis in [0.5, 1.5]")
     parser.add_argument("--steps", type=int, default=200)
-    parser.add_argument("--window", type=int, default=100)
+    parser.add_argument("--window", type=int, default=20)
+    parser.add_argument("--iterations", type=int, default=2, help="Fisher steps per update")
     parser.add_argument("--out", default="benchmarks/results/context_estimation.json")
     args = parser.parse_args()
 
@@ -93,7 +94,11 @@ def main() -> None:
     model = PiPILCO.load(args.model, env=env)
     model.training_context = model.training_context or {"m": 1.0, "l": 1.0, "g": 10.0}
     estimator = GPContextEstimator(
-        model, estimate=("m", "l"), fixed={"g": 10.0}, window=args.window
+        model,
+        estimate=("m", "l"),
+        fixed={"g": 10.0},
+        window=args.window,
+        iterations=args.iterations,
     )
     multipliers = np.linspace(0.5, 1.5, args.grid)
     rows = []
@@ -125,6 +130,7 @@ def main() -> None:
         "machine": machine(),
         "model": args.model,
         "window": args.window,
+        "iterations": args.iterations,
         "summary": summary,
         "contexts": rows,
     }

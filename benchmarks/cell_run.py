@@ -15,7 +15,44 @@ from benchmarks.locks import cell_lock
 from benchmarks.registry import ConfigError
 from benchmarks.study import refuse_other_config
 
-__all__ = ["evaluate_cell", "load_cell_policy", "run_cell"]
+__all__ = [
+    "ESTIMATOR_SETTINGS",
+    "cell_context_estimator",
+    "evaluate_cell",
+    "load_cell_policy",
+    "run_cell",
+]
+
+
+def cell_context_estimator(cell: Cell, folder: Path, interval: int) -> Any:
+    """The online context estimator of a Π cell: on a Π-PILCO cell its own GP; on an SB3 Π
+    cell a GP fitted on three random-action episodes at the nominal context. It estimates the
+    pole's mass and length and holds the rest at the nominal context.
+
+    :param cell: a Π cell.
+    :param folder: its folder.
+    :param interval: the policy's control interval (the estimator's transition length).
+    """
+    import gymnasium as gym
+
+    import pi_mdp
+    from benchmarks.registry import POLE_KEYS
+    from pi_pilco import GPContextEstimator, PiPILCO, collect_pi_transitions, fit_pi_dynamics
+
+    env = pi_mdp.PiMDPWrapper(gym.make(cell.env_id))
+    names = POLE_KEYS[cell.env_id]
+    if cell.algo == "pilco":
+        model = PiPILCO.load(folder / "model.zip", env=env)
+        return GPContextEstimator(model, estimate=names, **ESTIMATOR_SETTINGS)
+    inputs, targets = collect_pi_transitions(env, n_episodes=3, steps=100, seed=0)
+    return GPContextEstimator(
+        fit_pi_dynamics(inputs, targets),
+        estimate=names,
+        transform=env.transform,
+        training_context=env.unwrapped.get_context(),  # type: ignore[attr-defined]
+        transition_steps=interval,
+        **ESTIMATOR_SETTINGS,
+    )
 
 
 def load_cell_policy(cell: Cell, folder: Path) -> tuple[Callable[..., Any], Any, int]:
@@ -84,18 +121,39 @@ def _load_sb3_cell(cell: Cell, folder: Path, env: Any) -> Any:
         ) from err
 
 
-def evaluate_cell(cell: Cell, folder: Path, study: dict[str, Any]) -> dict[str, Any]:
-    """Evaluate a trained cell on every grid of the study (skipping grids already done)."""
+#: the online context estimator of ``pi-bench evaluate --context estimated``
+ESTIMATOR_SETTINGS: dict[str, Any] = {"window": 20, "iterations": 2}
+
+
+def evaluate_cell(
+    cell: Cell, folder: Path, study: dict[str, Any], context: str = "measured"
+) -> dict[str, Any]:
+    """Evaluate a trained cell on every grid of the study (skipping grids already done).
+
+    :param context: ``"measured"`` (the policy sees each context; files ``eval_<grid>.json``)
+        or ``"estimated"`` (a Π policy sees the online estimate of
+        :class:`pi_pilco.GPContextEstimator` from the nominal prior; files
+        ``estimated_<grid>.json``, which also hold the estimates after 10, 20 and 200 steps).
+    """
     import numpy as np
 
     from benchmarks.evaluation import evaluate
     from benchmarks.grids import make_grid
 
+    if context not in ("measured", "estimated"):
+        raise ConfigError(f"context must be 'measured' or 'estimated', got {context!r}")
+    if context == "estimated" and cell.variant != "pi":
+        raise ConfigError(
+            f"{cell.key}: an estimated context needs a Π policy; a {cell.variant} policy "
+            "sees no context"
+        )
     ev = study["eval"]
     done: dict[str, Any] = {}
     policy = None
+    estimator = None
+    prefix = "eval" if context == "measured" else "estimated"
     for grid_name in ev["grids"]:
-        path = folder / f"eval_{grid_name}.json"
+        path = folder / f"{prefix}_{grid_name}.json"
         if path.exists():
             record = json.loads(path.read_text())
             meta = record.get("meta", {})
@@ -111,6 +169,8 @@ def evaluate_cell(cell: Cell, folder: Path, study: dict[str, Any]) -> dict[str, 
             continue
         if policy is None:
             policy, transform, interval = load_cell_policy(cell, folder)
+            if context == "estimated":
+                estimator = cell_context_estimator(cell, folder, interval)
         grid = make_grid(cell.env_id, grid_name)
         res = evaluate(
             policy,
@@ -121,6 +181,7 @@ def evaluate_cell(cell: Cell, folder: Path, study: dict[str, Any]) -> dict[str, 
             steps=ev["steps"],
             control_interval=interval,
             transform=transform,
+            context_estimator=estimator,
         )
         record = {
             "cell": asdict(cell),
@@ -135,6 +196,14 @@ def evaluate_cell(cell: Cell, folder: Path, study: dict[str, Any]) -> dict[str, 
             # recomputed from it without simulating again (benchmarks.report does)
             "final_observations": encode_array(res.final_obs),
         }
+        if estimator is not None:
+            record["estimator"] = {
+                "estimate": list(estimator.estimate),
+                "fixed_at_nominal": [n for n in res.context_names if n not in estimator.estimate],
+                **ESTIMATOR_SETTINGS,
+            }
+            record["context_names"] = res.context_names
+            record["estimates"] = {str(k): encode_array(v) for k, v in res.estimates.items()}
         write_json_atomic(path, record)
         done[grid_name] = record
     return done

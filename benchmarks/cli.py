@@ -115,7 +115,12 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
         # a cell of a study: its evaluations must follow the study's protocol, or the report
         # would mix evaluations on different initial states
         protocol = json.loads(marker.read_text())["eval"]
-        differ = [k for k in ev if protocol[k] != ev[k]]
+        # estimated-context files are separate, and far dearer per episode: any count
+        differ = [
+            k
+            for k in ev
+            if protocol[k] != ev[k] and not (k == "n_episodes" and args.context == "estimated")
+        ]
         if differ:
             asked = ", ".join(f"--{'episodes' if k == 'n_episodes' else k} {ev[k]}" for k in differ)
             held = ", ".join(f"{k}={protocol[k]!r}" for k in differ)
@@ -130,10 +135,13 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
                 + (f": pass {flags}" if flags else "")
             )
     study = {"eval": {**ev, "grids": args.grids}}
-    done = evaluate_cell(cell, folder, study)
+    done = evaluate_cell(cell, folder, study, context=args.context)
     for grid, rec in done.items():
         strict = [r["success_strict"] for r in rec["rows"]]
-        print(f"{cell.key} {grid}: mean strict success {sum(strict) / len(strict):.2f}")
+        print(
+            f"{cell.key} {grid} ({args.context} context): mean strict success "
+            f"{sum(strict) / len(strict):.2f}"
+        )
 
 
 def cmd_report(args: argparse.Namespace) -> None:
@@ -301,6 +309,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--grids", nargs="+", default=grids, choices=grids, help="grids to evaluate")
     p.add_argument("--episodes", type=int, default=100, help="episodes per context")
     p.add_argument("--seed", type=int, default=12345, help="seed of the initial states")
+    p.add_argument(
+        "--context",
+        choices=("measured", "estimated"),
+        default="measured",
+        help="estimated: a Π policy sees an online estimate of the context, from the nominal "
+        "prior (files estimated_<grid>.json)",
+    )
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("report", help="figures and tables from evaluated runs", formatter_class=fmt)

@@ -5,6 +5,10 @@ units for a natural policy, Π units for a Π policy (given its :class:`~pi_mdp.
 exactly as :class:`~pi_mdp.PiMDPWrapper` would present them: Φ_Π with each row's own context
 on the way in, Φ_Π⁻¹ and the natural actuator limits on the way out. Both run the same
 :class:`~pi_mdp.PiPolicyStep`.
+
+With a ``context_estimator`` (:class:`pi_pilco.GPContextEstimator`) a Π policy does not see the
+measured context: every episode starts from the nominal context as the prior, and Φ_Π and Φ_Π⁻¹
+use each episode's online estimate, updated after every held action.
 """
 
 from __future__ import annotations
@@ -18,7 +22,14 @@ import numpy as np
 from benchmarks.simulators import SIMULATORS, BatchSimulator
 from pi_mdp import PiPolicyStep, PiTransform
 
-__all__ = ["EvalResult", "PolicyFn", "evaluate", "policy_fn_of", "success_of"]
+__all__ = [
+    "ESTIMATE_CHECKPOINTS",
+    "EvalResult",
+    "PolicyFn",
+    "evaluate",
+    "policy_fn_of",
+    "success_of",
+]
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 
@@ -29,6 +40,8 @@ UPRIGHT_TOL = 0.1
 #: and the cart within this distance of the rail's centre (m): a pole resting upright at the
 #: end of the rail is not a swing-up
 POSITION_TOL = 0.5
+#: env steps after which an evaluation with an estimated context records the estimates
+ESTIMATE_CHECKPOINTS = (10, 20, 200)
 
 
 def success_of(final_obs: np.ndarray, env_id: str) -> dict[str, np.ndarray]:
@@ -62,6 +75,9 @@ class EvalResult:
     :param success_strict: the same, the pole within ``UPRIGHT_TOL`` of upright and the cart
         within ``POSITION_TOL`` of the centre (see :func:`success_of`).
     :param final_obs: natural observation at the last step ``(n_contexts, n_episodes, d)``.
+    :param estimates: with an estimated context, env step -> the estimate of every context
+        variable then ``(n_contexts, n_episodes, K)`` (natural units, ``context_names`` order).
+    :param context_names: the order of the estimates' last axis.
     """
 
     contexts: list[dict[str, float]]
@@ -70,6 +86,8 @@ class EvalResult:
     success_strict: np.ndarray
     final_obs: np.ndarray
     meta: dict[str, Any] = field(default_factory=dict)
+    estimates: dict[int, np.ndarray] = field(default_factory=dict)
+    context_names: list[str] = field(default_factory=list)
 
     def summary(self) -> list[dict[str, float]]:
         """One row per context: the context, mean return and both success rates."""
@@ -111,6 +129,7 @@ def evaluate(
     control_interval: int = 1,
     transform: PiTransform | None = None,
     init_std: float = 0.1,
+    context_estimator: Any = None,
 ) -> EvalResult:
     """Run ``n_episodes`` episodes at each context with fixed initial states.
 
@@ -123,6 +142,10 @@ def evaluate(
     :param control_interval: env steps each action is held (PILCO's ``action_repeat``).
     :param transform: the Π transform if the policy acts in Π units, else None.
     :param init_std: std of the swing-up start noise (natural units).
+    :param context_estimator: estimate the context online instead of measuring it (a Π
+        policy only): an object with ``start(priors)``, ``step(batch, obs, action, next_obs)``
+        and ``context_rows(batch)``, as :class:`pi_pilco.GPContextEstimator`; its transitions
+        are the held actions (its ``transition_steps`` must equal ``control_interval``).
     """
     if env_id not in SIMULATORS:
         raise ValueError(f"no batched simulator for env {env_id!r}; known: {sorted(SIMULATORS)}")
@@ -130,8 +153,24 @@ def evaluate(
         raise ValueError(
             f"steps and control_interval must be >= 1, got {steps}, {control_interval}"
         )
+    if context_estimator is not None:
+        if transform is None:
+            raise ValueError("an estimated context needs a Π policy: pass its transform=")
+        steps_per_transition = getattr(context_estimator, "transition_steps", control_interval)
+        if steps_per_transition != control_interval:
+            raise ValueError(
+                f"the estimator's transition_steps ({steps_per_transition}) must equal the "
+                f"policy's control_interval ({control_interval})"
+            )
     sim: BatchSimulator = SIMULATORS[env_id](contexts, n_episodes, seed)
     sim.reset(init_std)
+    shape = (sim.n_contexts, n_episodes)
+    names = list(transform.context_names) if transform is not None else []
+    batch = None
+    estimates: dict[int, np.ndarray] = {}
+    if context_estimator is not None:
+        nominal = sim.env_class().get_context()
+        batch = context_estimator.start([nominal] * sim.batch)
     pi_step = (
         None
         if transform is None
@@ -142,11 +181,30 @@ def evaluate(
             action_high=sim.action_high,
         )
     )
+
+    def estimate(t: int, held_from: np.ndarray | None, obs: np.ndarray) -> None:
+        """Take the held action's transition in; Φ_Π with the new estimates."""
+        nonlocal pi_step
+        assert transform is not None  # checked above
+        if held_from is not None:
+            context_estimator.step(batch, held_from, action, obs)
+        rows = context_estimator.context_rows(batch)
+        if t in ESTIMATE_CHECKPOINTS:
+            estimates[t] = rows.reshape(*shape, -1)
+        by_name = {n: rows[:, i] for i, n in enumerate(names)}
+        pi_step = PiPolicyStep(
+            transform, by_name, action_low=sim.action_low, action_high=sim.action_high
+        )
+
     returns = np.zeros(sim.batch)
     action = np.zeros((sim.batch, len(sim.action_low)))
+    held_from: np.ndarray | None = None
     for t in range(steps):
         if t % control_interval == 0:
             obs = sim.observe()
+            if batch is not None:
+                estimate(t, held_from, obs)
+                held_from = obs
             if pi_step is not None:
                 _, action = pi_step(policy, obs)
                 action = action.reshape(sim.batch, -1)
@@ -156,8 +214,9 @@ def evaluate(
         sim.step(action)
         returns += sim.reward(sim.observe())
     final = sim.observe()
+    if batch is not None and steps % control_interval == 0:
+        estimate(steps, held_from, final)
     success = success_of(final, env_id)
-    shape = (sim.n_contexts, n_episodes)
     return EvalResult(
         contexts=sim.contexts,
         returns=returns.reshape(shape),
@@ -171,5 +230,8 @@ def evaluate(
             "steps": steps,
             "control_interval": control_interval,
             "pi_policy": transform is not None,
+            "context": "measured" if context_estimator is None else "estimated",
         },
+        estimates=estimates,
+        context_names=names if estimates else [],
     )

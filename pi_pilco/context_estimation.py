@@ -6,7 +6,7 @@ unknown context ``c`` are explained best by the ``c`` whose Φ_Π(c) maps them o
 
     Σ_i log N(k_z(c)⊙Δz_i; r(c)·μ(x_i(c)), r(c)²·v(x_i(c))) + W·Σ_a log k_z,a(c) + log prior(c)
 
-for the last ``W = window`` transitions: ``x_i(c) = [k_o(c)⊙s_i, k_u(c)⊙a_i]`` is the Π input
+for the ``W = window`` kept transitions: ``x_i(c) = [k_o(c)⊙s_i, k_u(c)⊙a_i]`` is the Π input
 of the GP, ``Δz_i`` the natural state increment, ``μ, v`` the GP's predictive mean and variance
 (noise included) and ``log k_z`` the log-Jacobian of Φ_Π on the increments — without it the
 likelihoods of different contexts are densities in different units and not comparable. The
@@ -15,6 +15,21 @@ prior is log-normal around the prior context.
 Contexts with the same Φ_Π give the same natural dynamics and the same likelihood, so the data
 identify exactly the scales Φ_Π needs (the pendulum's time scale √(l/g) and torque scale m·g·l)
 and the prior decides the rest.
+
+**The optimiser.** Each update takes a few Fisher-scoring (Gauss–Newton) steps on the log
+posterior over ``[log estimated context, log model-error variance]``, warm-started from the
+last estimate. The parameters act through scales that are linear in them in log space, so the
+Jacobians of the residuals and variances follow by the chain rule from the GP's closed-form
+Jacobians in its inputs (:func:`~pi_pilco.gp.posterior.predictive_with_input_gradients`);
+they give the exact gradient and the Gauss–Newton curvature ``Σ JᵀJ/v + ½ J_vᵀJ_v/v²``. With
+a handful of parameters this converges in two or three steps where a first-order method needs
+dozens of evaluations; every step is checked against the best point and halved when it does
+not improve it. The arithmetic is batched over episodes (:meth:`GPContextEstimator.start`,
+:meth:`GPContextEstimator.step`), so many episodes are estimated at once.
+
+**The window.** ``window`` transitions are kept. By default the one dropped after each update is
+the one with the least Fisher information about the context, not the oldest: once the pole
+rests upright, new transitions say little, and a window of them alone lets the estimate drift.
 
 **The control step.** The env's step ``dt`` is fixed in seconds, so the Π-time of one step,
 ``dt·√(g/l)`` on the pendulum, changes with the context: the GP learned increments over the
@@ -28,20 +43,59 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, Literal
 
 import numpy as np
 import torch
 
 from pi_mdp import PiTransform, buckingham
 from pi_pilco.gp import GPDynamicsModel
-from pi_pilco.gp.posterior import posterior, predictive, se_kernel
-from pi_pilco.optimisation import minimise_lbfgs
+from pi_pilco.gp.posterior import (
+    posterior,
+    predictive,
+    predictive_mean_with_input_gradients,
+    predictive_with_input_gradients,
+    se_kernel,
+)
 
-__all__ = ["GPContextEstimator"]
+__all__ = ["ContextBatch", "GPContextEstimator"]
 
 DTYPE = torch.float64
 _LOG_2PI = math.log(2 * math.pi)
+#: episodes refitted together in :meth:`GPContextEstimator.step`
+_CHUNK = 512
+
+
+@dataclass
+class ContextBatch:
+    """The estimation state of ``B`` independent episodes (:meth:`GPContextEstimator.start`).
+
+    Each episode keeps ``window + 1`` transition slots: the kept transitions and one for the
+    next. All tensors are float64 except the counters.
+    """
+
+    x: torch.Tensor  #: natural GP inputs ``[obs, action]`` ``(B, W + 1, D)``
+    delta: torch.Tensor  #: natural state increments ``(B, W + 1, E)``
+    #: GP variance (noise included) at the estimate when each slot was written ``(B, W + 1, E)``
+    gp_var: torch.Tensor
+    mask: torch.Tensor  #: 1.0 where a slot holds a kept transition ``(B, W + 1)``
+    age: torch.Tensor  #: when each slot was written (update count) ``(B, W + 1)``
+    free: torch.Tensor  #: the slot the next transition goes to ``(B,)``, int64
+    params: torch.Tensor  #: log estimated context variables, then log model error ``(B, P)``
+    prior: np.ndarray  #: every context variable of the prior, natural units ``(B, K)``
+    log_prior: torch.Tensor  #: its log ``(B, K)``
+    low: torch.Tensor  #: log lower bounds of the estimated variables ``(B, d)``
+    high: torch.Tensor  #: log upper bounds ``(B, d)``
+    transitions: torch.Tensor  #: transitions taken in ``(B,)``, int64
+    skipped: torch.Tensor  #: non-finite transitions skipped ``(B,)``, int64
+    clipped: torch.Tensor  #: whether the estimate was clipped at the last update ``(B,)``
+    updates: int = 0
+
+    @property
+    def size(self) -> int:
+        """Number of episodes."""
+        return int(self.params.shape[0])
 
 
 class GPContextEstimator:
@@ -65,8 +119,8 @@ class GPContextEstimator:
         ``action_repeat``; a bare GP: 1).
     :param prior_std: standard deviation of the log-normal prior, in log units (1.0: a factor
         e either way is one standard deviation: a weak prior).
-    :param iterations: Newton steps per update (warm-started from the last estimate).
-    :param max_step: largest change of a log context variable per Newton step.
+    :param iterations: Fisher-scoring steps per update (warm-started from the last estimate).
+    :param max_step: largest change of a log parameter per step.
     :param time_scaling: scale predicted increments to the candidate context's Π-step (see the
         module docstring).
     :param bounds: valid range ``(low, high)`` of each estimated variable; an estimate outside
@@ -76,6 +130,17 @@ class GPContextEstimator:
         GP's training inputs (picked by pivoted Cholesky), with the GP's hyperparameters, when
         it has more: the latent variance then costs ``m²`` per point instead of ``n²``. None
         (default): the exact posterior.
+    :param keep: which ``window`` transitions are kept: ``"informative"`` (default) drops, after
+        each update, the transition of least Fisher information about the context at the new
+        estimate, so the swing-up's transitions stay while the pole rests upright (transitions
+        at rest say little, and a window of them alone lets the estimate drift);
+        ``"recent"`` drops the oldest.
+    :param frozen_variance: each transition's GP variance is computed once, at the estimate
+        when it arrives, and kept (scaled by the candidate's Π-step ratio); the refits then
+        need only the GP mean, ``n`` instead of ``n²`` per transition, which makes batched
+        evaluations of thousands of episodes affordable, and on the pendulum it is as
+        accurate as the exact likelihood (default). False: the exact likelihood's variance
+        in every refit (:meth:`log_likelihood` is always exact).
     :raises ValueError: for a model trained on a natural env, an unfitted GP, names that are not
         context variables, a variable both estimated and fixed, a window < 1, or bad bounds.
     """
@@ -86,16 +151,18 @@ class GPContextEstimator:
         estimate: Sequence[str],
         fixed: Mapping[str, float] | None = None,
         *,
-        window: int = 100,
+        window: int = 20,
         transform: PiTransform | Mapping[str, Any] | None = None,
         training_context: Mapping[str, float] | None = None,
         transition_steps: int | None = None,
         prior_std: float = 1.0,
-        iterations: int = 3,
-        max_step: float = 0.25,
+        iterations: int = 2,
+        max_step: float = 0.5,
         time_scaling: bool = True,
         bounds: Mapping[str, tuple[float, float]] | None = None,
         inducing_points: int | None = None,
+        keep: Literal["informative", "recent"] = "informative",
+        frozen_variance: bool = True,
     ) -> None:
         self.layout: Any = None
         if isinstance(model, GPDynamicsModel):
@@ -127,6 +194,11 @@ class GPContextEstimator:
         self.transform = transform if isinstance(transform, PiTransform) else PiTransform(transform)
         self.dynamics = dynamics
         self._posterior = _predictive_posterior(dynamics, inducing_points)
+        # a fixed kernel centre: each transition's rounding does not depend on the others
+        self._centre = self._posterior.X.mean(0)
+        # the latent variance α² - kᵀK⁻¹k is rounding below ~1e-7 α² near the GP's data
+        # (K is ill-conditioned there); a floor keeps the likelihood from resolving rounding
+        self._latent_floor = 1e-6 * self._posterior.signal_variance[:, None]
         # model error starts at 100 x the GP's noise: the GP is fitted to near-deterministic
         # data at one Π-step, the increments at another context deviate by more than that
         self._log_error0 = torch.log(100.0 * self._posterior.noise_variance)
@@ -157,10 +229,20 @@ class GPContextEstimator:
             raise ValueError(
                 f"GPContextEstimator: prior_std must be a positive number, got {prior_std!r}"
             )
+        if not (isinstance(max_step, int | float) and math.isfinite(max_step) and max_step > 0):
+            raise ValueError(
+                f"GPContextEstimator: max_step must be a positive number, got {max_step!r}"
+            )
         self.window, self.transition_steps, self.iterations = window, steps, iterations
         self.max_step = float(max_step)
         self.prior_std = float(prior_std)
         self.time_scaling = bool(time_scaling)
+        if keep not in ("informative", "recent"):
+            raise ValueError(
+                f"GPContextEstimator: keep must be 'informative' or 'recent', got {keep!r}"
+            )
+        self.keep = keep
+        self.frozen_variance = bool(frozen_variance)
         self.bounds = dict(bounds or {})
         for name, pair in self.bounds.items():
             if name not in self.estimate:
@@ -173,8 +255,12 @@ class GPContextEstimator:
         self.training_context = {k: float(v) for k, v in training_context.items()}
         self._names = names
         self._est_idx = [names.index(n) for n in self.estimate]
+        # log context = log prior + (θ - log prior[estimated]) @ select: linear in θ
+        self._select = torch.zeros(len(self._est_idx), len(names), dtype=DTYPE)
+        self._select[range(len(self._est_idx)), self._est_idx] = 1.0
         self._obs_exp = torch.as_tensor(self.transform.observation_exponents, dtype=DTYPE)
         self._act_exp = torch.as_tensor(self.transform.action_exponents, dtype=DTYPE)
+        self._input_exp = torch.cat([self._obs_exp, self._act_exp])
         spec = self.transform.spec
         time_basis = buckingham({"dt": "s"}, spec.context, spec.repeating)
         exps = time_basis.groups["dt"].exponents
@@ -196,15 +282,8 @@ class GPContextEstimator:
 
         :param prior: every context variable of the units, natural units.
         """
-        missing = [n for n in self._names if n not in prior]
-        if missing:
-            raise ValueError(f"GPContextEstimator.reset: the prior lacks {missing}")
-        self._prior = {n: float(prior[n]) for n in self._names} | self.fixed
-        self._log_prior = torch.log(torch.as_tensor(self.transform.context_vector(self._prior)))
-        self._theta = self._log_prior[self._est_idx].clone()
-        self._log_error = self._log_error0.clone()
-        self._inputs: list[np.ndarray] = []
-        self._increments: list[np.ndarray] = []
+        self._batch = self.start([prior])
+        self._prior = dict(zip(self._names, self._batch.prior[0].tolist(), strict=True))
         self._pending: tuple[np.ndarray, np.ndarray, np.ndarray, int] | None = None
         self._context = dict(self._prior)
         self.diagnostics: dict[str, Any] = {
@@ -212,16 +291,23 @@ class GPContextEstimator:
             "skipped_nonfinite": 0,
             "clipped": False,
         }
-        self._low, self._high = [], []
-        for n in self.estimate:
-            low, high = self.bounds.get(n, (self._prior[n] / 10.0, self._prior[n] * 10.0))
-            self._low.append(math.log(low))
-            self._high.append(math.log(high))
 
     @property
     def context(self) -> dict[str, float]:
         """The current estimate (every context variable, natural units)."""
         return dict(self._context)
+
+    @property
+    def _theta(self) -> torch.Tensor:
+        return self._batch.params[0, : len(self._est_idx)]
+
+    @property
+    def _log_error(self) -> torch.Tensor:
+        return self._batch.params[0, len(self._est_idx) :]
+
+    @property
+    def _log_prior(self) -> torch.Tensor:
+        return self._batch.log_prior[0]
 
     def update(
         self, observation: np.ndarray, action: np.ndarray, next_observation: np.ndarray
@@ -255,112 +341,408 @@ class GPContextEstimator:
             self._pending = pending
             return self.context
         self._pending = None
-        self._add_transition(pending[0], act, nxt)
-        self._refit()
+        contexts = self.step(self._batch, pending[0][None], act[None], nxt[None])
+        self.diagnostics["transitions"] = int(self._batch.transitions[0])
+        self.diagnostics["clipped"] = bool(self._batch.clipped[0])
+        self._context = contexts[0]
         return self.context
 
-    # ------------------------------------------------------------------ likelihood
+    # ------------------------------------------------------------------ batches of episodes
 
-    def _add_transition(self, obs: np.ndarray, act: np.ndarray, nxt: np.ndarray) -> None:
+    def start(self, priors: Sequence[Mapping[str, float]]) -> ContextBatch:
+        """A fresh estimation state for ``len(priors)`` independent episodes.
+
+        :param priors: each episode's prior, every context variable (natural units); the
+            ``fixed`` values replace the prior's.
+        """
+        rows = []
+        for given in priors:
+            missing = [n for n in self._names if n not in given]
+            if missing:
+                raise ValueError(f"GPContextEstimator: the prior lacks {missing}")
+            rows.append({n: float(given[n]) for n in self._names} | self.fixed)
+        prior = np.stack([self.transform.context_vector(r) for r in rows]).astype(np.float64)
+        log_prior = torch.log(torch.as_tensor(prior, dtype=DTYPE))
+        b = log_prior.shape[0]
+        default_low = log_prior[:, self._est_idx] - math.log(10.0)
+        default_high = log_prior[:, self._est_idx] + math.log(10.0)
+        low, high = default_low.clone(), default_high.clone()
+        for j, name in enumerate(self.estimate):
+            if name in self.bounds:
+                low[:, j], high[:, j] = (math.log(v) for v in self.bounds[name])
+        slots = self.window + 1
+        dim = self._input_exp.shape[0]
+        n_out = self._log_error0.shape[0]
+        params = torch.cat([log_prior[:, self._est_idx], self._log_error0.expand(b, -1)], 1)
+        return ContextBatch(
+            x=torch.zeros(b, slots, dim, dtype=DTYPE),
+            delta=torch.zeros(b, slots, n_out, dtype=DTYPE),
+            gp_var=torch.ones(b, slots, n_out, dtype=DTYPE),
+            mask=torch.zeros(b, slots, dtype=DTYPE),
+            age=torch.zeros(b, slots, dtype=DTYPE),
+            free=torch.zeros(b, dtype=torch.int64),
+            params=params,
+            prior=prior,
+            log_prior=log_prior,
+            low=low,
+            high=high,
+            transitions=torch.zeros(b, dtype=torch.int64),
+            skipped=torch.zeros(b, dtype=torch.int64),
+            clipped=torch.zeros(b, dtype=torch.bool),
+        )
+
+    def step(
+        self,
+        batch: ContextBatch,
+        observation: np.ndarray,
+        action: np.ndarray,
+        next_observation: np.ndarray,
+    ) -> list[dict[str, float]]:
+        """One GP transition per episode (the action held for ``transition_steps`` env
+        steps), then a refit of every episode; rows with non-finite values are skipped and
+        counted in ``batch.skipped``.
+
+        :param batch: from :meth:`start`, updated in place.
+        :param observation: natural observations ``(B, d_obs)`` before the held action.
+        :param action: natural actions ``(B, d_act)`` applied.
+        :param next_observation: natural observations ``(B, d_obs)`` after it.
+        :return: each episode's estimate (every context variable, natural units).
+        """
+        obs = np.asarray(observation, dtype=np.float64)
+        act = np.asarray(action, dtype=np.float64).reshape(obs.shape[0], -1)
+        nxt = np.asarray(next_observation, dtype=np.float64)
+        valid = np.isfinite(obs).all(1) & np.isfinite(act).all(1) & np.isfinite(nxt).all(1)
         if self.layout is None:
             delta = nxt - obs
         else:
-            z = self.layout.states_of(np.stack([obs, nxt]))
-            delta = z[1] - z[0]
-        self._inputs.append(np.concatenate([obs, act]))
-        self._increments.append(delta)
-        if len(self._inputs) > self.window:
-            del self._inputs[0], self._increments[0]
-        self.diagnostics["transitions"] += 1
+            z0 = obs[:, self._state_obs].copy()
+            z1 = nxt[:, self._state_obs].copy()
+            angles = list(self.layout.angle_state)
+            z0[:, angles] = self.layout.angles_of(obs)
+            z1[:, angles] = self.layout.angles_of(nxt)
+            delta = z1 - z0
+            delta[:, angles] = (delta[:, angles] + np.pi) % (2 * np.pi) - np.pi
+        rows = torch.as_tensor(np.flatnonzero(valid))
+        free = batch.free[rows]
+        x_new = torch.as_tensor(np.concatenate([obs, act], 1), dtype=DTYPE)
+        batch.updates += 1
+        batch.x[rows, free] = x_new[rows]
+        batch.delta[rows, free] = torch.as_tensor(delta, dtype=DTYPE)[rows]
+        if self.frozen_variance:
+            new_var = torch.cat(
+                [
+                    self._gp_variance(batch.params[c], x_new[c, None], batch.log_prior[c])
+                    for c in (slice(i, i + _CHUNK) for i in range(0, batch.size, _CHUNK))
+                ]
+            )
+            batch.gp_var[rows, free] = new_var[rows, 0]
+        batch.mask[rows, free] = 1.0
+        batch.age[rows, free] = float(batch.updates)
+        batch.transitions[rows] += 1
+        batch.skipped[torch.as_tensor(np.flatnonzero(~valid))] += 1
+        # episodes are independent: chunks bound the memory of the (E, rows, n) kernels
+        results = [
+            self.fisher_steps(
+                batch.params[c],
+                batch.x[c],
+                batch.delta[c],
+                batch.mask[c],
+                batch.log_prior[c],
+                self.iterations,
+                batch.gp_var[c] if self.frozen_variance else None,
+            )
+            for c in (slice(i, i + _CHUNK) for i in range(0, batch.size, _CHUNK))
+        ]
+        params = torch.cat([r[0] for r in results])
+        information = torch.cat([r[1] for r in results])
+        d = len(self._est_idx)
+        theta = params[:, :d]
+        clipped = torch.minimum(torch.maximum(theta, batch.low), batch.high)
+        batch.clipped = (clipped != theta).any(1)
+        batch.params = torch.cat([clipped, params[:, d:]], 1)
+        # the next slot: an empty one, else the one to drop
+        empty = batch.mask == 0
+        score = information if self.keep == "informative" else batch.age
+        score = torch.where(empty, torch.full_like(score, -math.inf), score)
+        batch.free = torch.argmin(score, 1)
+        full = ~empty.any(1)
+        batch.mask[full, batch.free[full]] = 0.0
+        return self._contexts(batch)
+
+    def _gp_variance(
+        self, params: torch.Tensor, x: torch.Tensor, log_prior: torch.Tensor
+    ) -> torch.Tensor:
+        """The GP's variance (floored latent plus noise) at the Π inputs of ``x (B, W, D)``
+        under ``params``, ``(B, W, E)``."""
+        d = len(self._est_idx)
+        log_context = log_prior + (params[:, :d] - log_prior[:, self._est_idx]) @ self._select
+        x_pi = x * torch.exp(log_context @ self._input_exp.mT)[:, None, :]
+        b, w, dim = x.shape
+        mp = self._posterior
+        _, latent = predictive(mp, x_pi.reshape(b * w, dim), self._centre)
+        gp_var = latent.clamp_min(self._latent_floor) + mp.noise_variance[:, None]
+        return gp_var.mT.reshape(b, w, -1)
+
+    def context_rows(self, batch: ContextBatch) -> np.ndarray:
+        """Each episode's estimate ``(B, K)``, natural units, in the transform's context order
+        (held variables: their exact prior values)."""
+        rows = batch.prior.copy()
+        rows[:, self._est_idx] = torch.exp(batch.params[:, : len(self._est_idx)]).numpy()
+        return rows
+
+    def _contexts(self, batch: ContextBatch) -> list[dict[str, float]]:
+        return [
+            dict(zip(self._names, row, strict=True)) for row in self.context_rows(batch).tolist()
+        ]
 
     def _data(self) -> tuple[torch.Tensor, torch.Tensor]:
-        x = torch.as_tensor(np.stack(self._inputs), dtype=DTYPE)
-        delta = torch.as_tensor(np.stack(self._increments), dtype=DTYPE)
-        return x, delta
+        """The kept transitions of a single episode, oldest first."""
+        batch = self._batch
+        kept = torch.nonzero(batch.mask[0] > 0)[:, 0]
+        kept = kept[torch.argsort(batch.age[0, kept])]
+        return batch.x[0, kept], batch.delta[0, kept]
 
-    def _pi_data(
-        self, log_context: torch.Tensor, x: torch.Tensor, delta: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Π inputs, Π increments, log-Jacobian of the increments and the Π-step ratio r."""
-        log_k_obs = self._obs_exp @ log_context
-        log_k_act = self._act_exp @ log_context
-        x_pi = x * torch.exp(torch.cat([log_k_obs, log_k_act]))
-        log_k_z = log_k_obs[self._state_obs]
-        delta_pi = delta * torch.exp(log_k_z)
+    def _terms(
+        self,
+        params: torch.Tensor,
+        x: torch.Tensor,
+        delta: torch.Tensor,
+        log_prior: torch.Tensor,
+        jacobians: bool = False,
+        frozen: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, tuple[torch.Tensor, torch.Tensor] | None]:
+        """Residuals and variances of the Π increments, the log-Jacobian of Φ_Π, and (with
+        ``jacobians``) the derivatives of residuals and variances in ``params``.
+
+        Every parameter acts through per-episode scales that are linear in it in log space
+        (the input and increment scales ``log k``, the Π-step ratio ``log r``, the model error),
+        so the chain rule needs only the GP's Jacobians in its inputs.
+
+        :param params: ``(B, P)``: log estimated context variables, then log model error.
+        :param x: natural GP inputs ``(B, W, D)``.
+        :param delta: natural state increments ``(B, W, E)``.
+        :param log_prior: log of every context variable ``(B, K)`` (the held values).
+        :param jacobians: also return ``∂res/∂params`` and ``∂var/∂params``, ``(B, W, E, P)``.
+        :param frozen: the GP variances (noise included) to use instead of computing them,
+            ``(B, W, E)`` (see ``frozen_variance``).
+        :return: ``Δz_Π - r·μ`` and ``r²·v + error`` ``(B, W, E)``, ``Σ log k_z`` ``(B,)``, and
+            the Jacobians or None.
+        """
+        d = len(self._est_idx)
+        theta, log_error = params[:, :d], params[:, d:]
+        log_context = log_prior + (theta - log_prior[:, self._est_idx]) @ self._select
+        log_k = log_context @ self._input_exp.mT  # (B, D)
+        x_pi = x * torch.exp(log_k)[:, None, :]
+        log_k_z = log_k[:, self._state_obs]
+        delta_pi = delta * torch.exp(log_k_z)[:, None, :]
+        b, w, dim = x.shape
         if self.time_scaling:
-            r = torch.exp(self._time_exp @ (log_context - self._log_train))
+            r = torch.exp((log_context - self._log_train) @ self._time_exp)[:, None, None]
         else:
-            r = torch.ones((), dtype=DTYPE)
-        return x_pi, delta_pi, log_k_z, r
+            r = torch.ones((b, 1, 1), dtype=DTYPE)
+        mp = self._posterior
+        flat = x_pi.reshape(b * w, dim)
+        floor = self._latent_floor
+        if frozen is not None:
+            mean, d_mean = predictive_mean_with_input_gradients(mp, flat, self._centre)
+            gp_var = frozen
+        else:
+            if jacobians:
+                mean, latent, d_mean, d_latent = predictive_with_input_gradients(
+                    mp, flat, self._centre
+                )
+            else:
+                mean, latent = predictive(mp, flat, self._centre)
+            gp_var = (latent.clamp_min(floor) + mp.noise_variance[:, None]).mT.reshape(b, w, -1)
+        mean = mean.mT.reshape(b, w, -1)
+        error = torch.exp(log_error)[:, None, :]
+        res = delta_pi - r * mean
+        var = gp_var * r**2 + error
+        log_jac = log_k_z.sum(-1)
+        if not jacobians:
+            return res, var, log_jac, None
+        # ∂/∂θ of log k, log k_z and log r: constant matrices (d, D), (d, E), (d,)
+        a_k = self._select @ self._input_exp.mT
+        a_z = a_k[:, self._state_obs]
+        a_r = self._select @ self._time_exp if self.time_scaling else torch.zeros(d, dtype=DTYPE)
+        # the GP's sensitivity to each log input scale: ∂μ/∂x · x  (B, W, E, D)
+        s_mean = d_mean.permute(1, 0, 2).reshape(b, w, -1, dim) * x_pi[:, :, None, :]
+        if frozen is None:
+            s_var = d_latent.permute(1, 0, 2).reshape(b, w, -1, dim) * x_pi[:, :, None, :]
+            s_var = s_var * (latent > floor).mT.reshape(b, w, -1, 1)  # the clamp's zero slope
+        else:
+            s_var = torch.zeros_like(s_mean)
+        j_res_theta = (
+            delta_pi[..., None] * a_z.mT
+            - (r * mean)[..., None] * a_r
+            - r[..., None] * (s_mean @ a_k.mT)
+        )
+        j_var_theta = 2.0 * (gp_var * r**2)[..., None] * a_r + (r**2)[..., None] * (s_var @ a_k.mT)
+        n_err = log_error.shape[1]
+        j_res_err = torch.zeros(b, w, n_err, n_err, dtype=DTYPE)
+        j_var_err = torch.diag_embed(error.expand(b, w, n_err))
+        return (
+            res,
+            var,
+            log_jac,
+            (torch.cat([j_res_theta, j_res_err], -1), torch.cat([j_var_theta, j_var_err], -1)),
+        )
+
+    def _log_posterior(
+        self,
+        params: torch.Tensor,
+        res: torch.Tensor,
+        var: torch.Tensor,
+        log_jac: torch.Tensor,
+        mask: torch.Tensor,
+        log_prior: torch.Tensor,
+    ) -> torch.Tensor:
+        """Log posterior ``(B,)`` from :meth:`_terms`' outputs (``mask (B, W)``: kept rows)."""
+        d = len(self._est_idx)
+        log_n = -0.5 * (res.pow(2) / var + var.log() + _LOG_2PI)
+        z_theta = (params[:, :d] - log_prior[:, self._est_idx]) / self.prior_std
+        z_error = (params[:, d:] - self._log_error0) / 3.0
+        return (
+            (log_n.sum(-1) * mask).sum(-1)
+            + mask.sum(-1) * log_jac
+            - 0.5 * z_theta.pow(2).sum(-1)
+            - 0.5 * z_error.pow(2).sum(-1)
+        )
+
+    def _data_score(
+        self,
+        params: torch.Tensor,
+        x: torch.Tensor,
+        delta: torch.Tensor,
+        mask: torch.Tensor,
+        log_prior: torch.Tensor,
+        frozen: torch.Tensor | None = None,
+    ) -> tuple[
+        tuple[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor, torch.Tensor, torch.Tensor
+    ]:
+        """The data terms' exact gradient ``(B, P)`` and Gauss–Newton curvature
+        ``(B, P, P)``, with :meth:`_terms`' outputs and each transition's Fisher information
+        about the context (the trace of its curvature's context block, ``(B, W)``)."""
+        d = len(self._est_idx)
+        res, var, log_jac, jac = self._terms(params, x, delta, log_prior, True, frozen)
+        assert jac is not None
+        j_res, j_var = jac  # (B, W, E, P)
+        m = mask[:, :, None, None]
+        inv = (1.0 / var)[..., None]
+        r = res[..., None]
+        grad = (m * (-r * inv * j_res + 0.5 * (r.pow(2) * inv - 1.0) * inv * j_var)).sum((1, 2))
+        grad[:, :d] += mask.sum(-1, keepdim=True) * (self._select @ self._input_exp.mT)[
+            :, self._state_obs
+        ].sum(-1)
+        a = (m * inv).sqrt() * j_res
+        c = (0.5 * m).sqrt() * inv * j_var
+        curvature = torch.einsum("bwep,bweq->bpq", a, a) + torch.einsum("bwep,bweq->bpq", c, c)
+        information = (a[..., :d].pow(2) + c[..., :d].pow(2)).sum((2, 3))
+        return (res, var, log_jac), grad, curvature, information
+
+    def _score(
+        self,
+        params: torch.Tensor,
+        x: torch.Tensor,
+        delta: torch.Tensor,
+        mask: torch.Tensor,
+        log_prior: torch.Tensor,
+        frozen: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Log posterior ``(B,)``, its exact gradient ``(B, P)``, the Gauss–Newton (Fisher)
+        curvature ``(B, P, P)`` (positive definite: the priors add their precisions) and each
+        transition's information ``(B, W)``."""
+        d = len(self._est_idx)
+        terms, grad, curvature, information = self._data_score(
+            params, x, delta, mask, log_prior, frozen
+        )
+        precision = torch.cat(
+            [
+                torch.full((d,), self.prior_std**-2, dtype=DTYPE),
+                torch.full((params.shape[1] - d,), 1.0 / 9.0, dtype=DTYPE),
+            ]
+        )
+        centre = torch.cat(
+            [log_prior[:, self._est_idx], self._log_error0.expand(params.shape[0], -1)], 1
+        )
+        grad = grad - (params - centre) * precision
+        curvature = curvature + torch.diag(precision)
+        value = self._log_posterior(params, *terms, mask, log_prior)
+        return value, grad, curvature, information
+
+    def fisher_steps(
+        self,
+        params: torch.Tensor,
+        x: torch.Tensor,
+        delta: torch.Tensor,
+        mask: torch.Tensor,
+        log_prior: torch.Tensor,
+        iterations: int,
+        frozen: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``iterations`` Fisher-scoring steps for a batch of independent episodes.
+
+        A step that does not improve on the best point seen is halved (from that point) at
+        the next iteration; the last step is checked with one more evaluation. Non-finite
+        values never replace a finite best point.
+
+        :param params: ``(B, P)`` start: log estimated context variables, then log model error
+            per GP output.
+        :param x: natural GP inputs ``(B, W, D)`` (rows outside ``mask`` are ignored; keep them
+            finite, e.g. zeros).
+        :param delta: natural state increments ``(B, W, E)``.
+        :param mask: ``(B, W)``, 1.0 for the transitions to use.
+        :param log_prior: ``(B, K)``, log of every context variable (prior and held values).
+        :param iterations: number of steps.
+        :param frozen: GP variances to hold fixed ``(B, W, E)`` (``frozen_variance``), or None.
+        :return: the best parameters seen ``(B, P)``, and each transition's Fisher information
+            about the context at the best point scored ``(B, W)``.
+        """
+        with torch.no_grad():
+            best = params.clone()
+            best_value = torch.full((params.shape[0],), -math.inf, dtype=DTYPE)
+            step = torch.zeros_like(params)
+            current = params
+            information = torch.zeros_like(mask)
+            for _ in range(iterations):
+                value, grad, curvature, info = self._score(
+                    current, x, delta, mask, log_prior, frozen
+                )
+                better = torch.isfinite(value) & (value >= best_value)
+                best = torch.where(better[:, None], current, best)
+                best_value = torch.where(better, value, best_value)
+                information = torch.where(better[:, None], info, information)
+                newton = torch.linalg.solve(curvature, grad[..., None])[..., 0]
+                newton = newton.clamp(-self.max_step, self.max_step)
+                ok = better[:, None] & torch.isfinite(newton).all(-1, keepdim=True)
+                step = torch.where(ok, newton, 0.5 * step)
+                current = best + step
+            res, var, log_jac, _ = self._terms(current, x, delta, log_prior, False, frozen)
+            value = self._log_posterior(current, res, var, log_jac, mask, log_prior)
+            better = torch.isfinite(value) & (value >= best_value)
+            # the information at the last scored point: the step after it is small
+            return torch.where(better[:, None], current, best), information
 
     def log_likelihood(
         self, log_context: torch.Tensor, log_model_error: torch.Tensor | None = None
     ) -> torch.Tensor:
         """Log density of the kept natural increments at the context ``exp(log_context)``.
 
-        :param log_context: log of every context variable, in declaration order (may require
-            grad).
+        :param log_context: log of every context variable, in declaration order.
         :param log_model_error: log of the extra variance per GP output (Π units) added to the
             GP's predictive variance; default: the current estimate.
         :return: a scalar: the Π-GP log likelihood plus the log-Jacobian of Φ_Π.
         """
-        if not self._inputs:
+        x, delta = self._data()
+        if not x.shape[0]:
             return torch.zeros((), dtype=DTYPE)
         if log_model_error is None:
             log_model_error = self._log_error
-        x_pi, delta_pi, log_k_z, r = self._pi_data(log_context, *self._data())
-        mean, var = self._predict(x_pi)
-        var = var * r**2 + torch.exp(log_model_error)
-        return self._log_density(delta_pi, mean * r, var, log_k_z)
-
-    @staticmethod
-    def _log_density(
-        delta_pi: torch.Tensor, mean: torch.Tensor, var: torch.Tensor, log_k_z: torch.Tensor
-    ) -> torch.Tensor:
-        log_n = -0.5 * ((delta_pi - mean).pow(2) / var + var.log() + _LOG_2PI)
-        return log_n.sum() + delta_pi.shape[0] * log_k_z.sum()
-
-    def _predict(self, x_pi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """GP predictive mean and variance (noise included) at Π inputs, ``(W, E)``."""
-        mp = self._posterior
-        mean, var = predictive(mp, x_pi)
-        var = var.clamp_min(1e-12) + mp.noise_variance[:, None]
-        return mean.mT, var.mT
-
-    def _full_log_context(self, theta: torch.Tensor) -> torch.Tensor:
-        full = self._log_prior.clone()
-        full[self._est_idx] = theta
-        return full
-
-    def _log_prior_density(self, theta: torch.Tensor) -> torch.Tensor:
-        z = (theta - self._log_prior[self._est_idx]) / self.prior_std
-        return -0.5 * z.pow(2).sum()
-
-    def objective(self, params: torch.Tensor) -> torch.Tensor:
-        """Negative log posterior over ``[log estimated context, log model error]``."""
-        theta, log_error = params[: len(self._est_idx)], params[len(self._est_idx) :]
-        error_prior = -0.5 * ((log_error - self._log_error0) / 3.0).pow(2).sum()
-        return (
-            -self._log_prior_density(theta)
-            - error_prior
-            - self.log_likelihood(self._full_log_context(theta), log_error)
-        )
-
-    def _refit(self) -> None:
-        """L-BFGS on the exact log posterior, warm-started from the last estimate (a line
-        search that overshoots into non-finite values restarts from the best point)."""
-        params = torch.cat([self._theta, self._log_error]).requires_grad_(True)
-        minimise_lbfgs(lambda: self.objective(params), [params], self.iterations)
-        new = params.detach()[: len(self._est_idx)]
-        self._log_error = params.detach()[len(self._est_idx) :]
-        low = torch.tensor(self._low, dtype=DTYPE)
-        high = torch.tensor(self._high, dtype=DTYPE)
-        clipped = torch.minimum(torch.maximum(new, low), high)
-        self.diagnostics["clipped"] = bool((clipped != new).any())
-        self._theta = clipped
-        # held variables keep their exact values (exp(log(10)) is not 10)
-        estimated = dict(zip(self.estimate, torch.exp(clipped).tolist(), strict=True))
-        self._context = {n: estimated.get(n, self._prior[n]) for n in self._names}
+        log_context = log_context.to(DTYPE)[None]
+        params = torch.cat([log_context[:, self._est_idx], log_model_error[None]], 1)
+        res, var, log_jac, _ = self._terms(params, x[None], delta[None], log_context)
+        log_n = -0.5 * (res.pow(2) / var + var.log() + _LOG_2PI)
+        return log_n.sum() + x.shape[0] * log_jac[0]
 
 
 def _predictive_posterior(dynamics: GPDynamicsModel, inducing_points: int | None) -> Any:

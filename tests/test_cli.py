@@ -8,11 +8,13 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 import yaml
 
 from benchmarks import executors
 from benchmarks import sweep as sweep_module
+from benchmarks._io import decode_array
 from benchmarks.cli import main
 from benchmarks.registry import ConfigError, study_config
 from benchmarks.sweep import cells_of, prepare_root, run_sweep
@@ -436,6 +438,31 @@ def test_evaluate_refuses_another_protocol_than_the_results_or_the_study(tmp_pat
     other = {"eval": {**study_eval, "n_episodes": 3}}
     with pytest.raises(ConfigError, match=r"eval_length.json was evaluated with n_episodes=2"):
         sweep_module.evaluate_cell(cells_of(study_config(path))[1], cell, other)
+
+
+def test_evaluate_with_an_estimated_context_keeps_the_estimates(tmp_path):
+    """--context estimated on a Π-PILCO cell: a separate file, the estimates after 10 and 20
+    steps for every context and episode, and a natural cell refused by name."""
+    path = tiny_study(tmp_path, grids=("length",))
+    root = tmp_path / "study"
+    main(["reproduce", "--config", str(path), "--out", str(root), "--workers", "1"])
+    cells = cells_of(study_config(path))
+    natural, pi = (c for c in cells if c.variant in ("natural", "pi"))
+    folder = root / "cells" / pi.key
+    done = sweep_module.evaluate_cell(pi, folder, study_config(path), context="estimated")
+    record = json.loads((folder / "estimated_length.json").read_text())
+    assert record == done["length"] and record["meta"]["context"] == "estimated"
+    assert record["estimator"]["estimate"] == ["m", "l"]
+    assert record["estimator"]["fixed_at_nominal"] == ["g"]
+    assert sorted(record["estimates"]) == ["10", "20"]
+    estimates = decode_array(record["estimates"]["20"])
+    assert estimates.shape == (len(record["rows"]), 2, 3)
+    assert np.all(estimates[..., 2] == 10.0)  # g held at the nominal value
+    assert (folder / "eval_length.json").exists()  # the measured evaluation is untouched
+    with pytest.raises(ConfigError, match=r"pendulum-pilco-natural-seed0: an estimated context"):
+        sweep_module.evaluate_cell(
+            natural, root / "cells" / natural.key, study_config(path), context="estimated"
+        )
 
 
 @pytest.mark.parametrize(

@@ -183,6 +183,7 @@ def test_estimator_refuses_a_natural_model():
         ({"estimate": ("m",), "window": True}, "window must be an integer >= 1, got True"),
         ({"estimate": ()}, "names no context variable"),
         ({"estimate": ("m",), "prior_std": 0.0}, "prior_std must be a positive number"),
+        ({"estimate": ("m",), "max_step": -1.0}, "max_step must be a positive number, got -1.0"),
         ({"estimate": ("m",), "bounds": {"l": (0.5, 2.0)}}, "bounds for 'l', which is not"),
         ({"estimate": ("m",), "bounds": {"m": (2.0, 1.0)}}, r"bounds\['m'\] must be 0 < low"),
     ],
@@ -233,3 +234,130 @@ def test_held_actions_make_one_transition(pendulum_gp):
     # pairs: (0.5, 0.5) -> 1; -1.0 alone is dropped when 0.3 starts; (0.3, 0.3) -> 2; a lone
     # 0.3 pends
     assert est.diagnostics["transitions"] == 2
+
+
+def _estimator_with_data(pendulum_gp, steps: int = 12) -> GPContextEstimator:
+    est = estimate_after(pendulum_gp, {"m": 0.8, "l": 1.3, "g": 10.0}, steps)
+    return est
+
+
+def test_fisher_scoring_gradient_is_the_exact_gradient(pendulum_gp):
+    """The Fisher-scoring step's gradient equals autograd's gradient of the log posterior, and
+    its curvature is symmetric positive definite. (A model error well above the rounding of
+    the GP's latent variance near its data, whose derivatives differ by rounding between the
+    two.)"""
+    est = _estimator_with_data(pendulum_gp)
+    x, delta = est._data()
+    x, delta = x[None], delta[None]
+    mask = torch.ones(1, x.shape[1], dtype=torch.float64)
+    log_prior = est._log_prior[None]
+    error = torch.log(torch.full_like(est._log_error, 1e-3))
+    params = torch.cat([est._theta + 0.1, error])[None]
+    value, grad, curvature, _ = est._score(params, x, delta, mask, log_prior)
+    leaf = params.clone().requires_grad_(True)
+    res, var, log_jac, _ = est._terms(leaf, x, delta, log_prior)
+    ref = est._log_posterior(leaf, res, var, log_jac, mask, log_prior)
+    ref.sum().backward()
+    assert float(value) == pytest.approx(float(ref.detach()), rel=1e-12)
+    torch.testing.assert_close(grad, leaf.grad, rtol=1e-9, atol=1e-9)
+    torch.testing.assert_close(curvature, curvature.mT)
+    assert bool((torch.linalg.eigvalsh(curvature) > 0).all())
+
+
+def test_fisher_steps_are_independent_across_a_batch(pendulum_gp):
+    """Batched episodes (the batched evaluation's use) give each episode's own result; masked
+    rows are ignored."""
+    est = _estimator_with_data(pendulum_gp)
+    x, delta = est._data()
+    w = x.shape[0]
+    log_prior = est._log_prior[None]
+    start = torch.cat([est._theta, est._log_error])[None]
+    one, _ = est.fisher_steps(start, x[None], delta[None], torch.ones(1, w), log_prior, 3)
+    half, _ = est.fisher_steps(
+        start, x[None, : w // 2], delta[None, : w // 2], torch.ones(1, w // 2), log_prior, 3
+    )
+    mask = torch.ones(2, w, dtype=torch.float64)
+    mask[1, w // 2 :] = 0.0
+    x2 = torch.stack([x, torch.cat([x[: w // 2], torch.zeros_like(x[w // 2 :])])])
+    d2 = torch.stack([delta, torch.cat([delta[: w // 2], torch.zeros_like(delta[w // 2 :])])])
+    both, _ = est.fisher_steps(start.expand(2, -1), x2, d2, mask, log_prior.expand(2, -1), 3)
+    # equal up to the batched linear solve's rounding
+    torch.testing.assert_close(both[0], one[0], rtol=1e-7, atol=1e-9)
+    torch.testing.assert_close(both[1], half[0], rtol=1e-7, atol=1e-9)
+    assert not torch.allclose(one, half)
+
+
+def test_fisher_steps_never_return_a_worse_point(pendulum_gp):
+    est = _estimator_with_data(pendulum_gp)
+    x, delta = est._data()
+    x, delta = x[None], delta[None]
+    mask = torch.ones(1, x.shape[1], dtype=torch.float64)
+    log_prior = est._log_prior[None]
+    start = torch.cat([est._theta - 0.6, est._log_error])[None]
+
+    def value(p: torch.Tensor) -> float:
+        res, var, log_jac, _ = est._terms(p, x, delta, log_prior)
+        return float(est._log_posterior(p, res, var, log_jac, mask, log_prior))
+
+    previous = value(start)
+    for iterations in (1, 2, 4):
+        got = value(est.fisher_steps(start, x, delta, mask, log_prior, iterations)[0])
+        assert got >= previous
+        previous = got
+
+
+@pytest.mark.parametrize("keep", ["informative", "recent"])
+def test_the_window_keeps_the_informative_transitions(pendulum_gp, keep):
+    """Random torques identify the torque scale; transitions at rest with no torque do not.
+    With a window of 10, keeping the informative transitions holds the estimate; keeping the
+    recent ones leaves only rest, where the estimate drifts (truth m·g·l = 14 x 0.6)."""
+    gp, transform = pendulum_gp
+    context = {"m": 1.4, "l": 0.6, "g": 10.0}
+    est = GPContextEstimator(
+        gp,
+        estimate=("m", "l"),
+        fixed={"g": 10.0},
+        transform=transform,
+        training_context=NOMINAL,
+        window=10,
+        keep=keep,
+    )
+    est.reset(NOMINAL)
+    for obs, action, nxt in natural_transitions(context, 60, seed=7):
+        est.update(obs, action, nxt)
+    rest = np.array([-1.0, 0.0, 0.0])  # hanging down, at rest
+    for _ in range(40):
+        est.update(rest, np.zeros(1), rest)
+    error = abs(scales(est.context)[1] / scales(context)[1] - 1)
+    if keep == "informative":
+        assert error < 0.05
+    else:
+        assert error > 0.1
+
+
+def test_a_batch_of_episodes_estimates_each_as_alone(pendulum_gp):
+    """start/step on two episodes give each the estimate the single-episode path gives."""
+    gp, transform = pendulum_gp
+    kwargs = {"estimate": ("m", "l"), "fixed": {"g": 10.0}, "window": 8}
+    est = GPContextEstimator(gp, transform=transform, training_context=NOMINAL, **kwargs)
+    contexts = [{"m": 0.7, "l": 1.3, "g": 10.0}, {"m": 1.4, "l": 0.6, "g": 10.0}]
+    singles = []
+    for c in contexts:
+        est.reset(NOMINAL)
+        for obs, action, nxt in natural_transitions(c, 20, seed=5):
+            est.update(obs, action, nxt)
+        singles.append(est.context)
+    batch = est.start([NOMINAL, NOMINAL])
+    runs = [natural_transitions(c, 20, seed=5) for c in contexts]
+    for t in range(20):
+        obs, act, nxt = (
+            np.stack([np.asarray(r[t][k], dtype=np.float64) for r in runs]) for k in range(3)
+        )
+        if t == 7:
+            obs[1, 0] = np.nan  # skipped and counted in that row only
+        out = est.step(batch, obs, act, nxt)
+    assert batch.skipped.tolist() == [0, 1]
+    for k in ("m", "l"):
+        assert out[0][k] == pytest.approx(singles[0][k], rel=1e-6)
+        assert out[1][k] == pytest.approx(singles[1][k], rel=0.05)  # one transition fewer
+    assert out[0]["g"] == 10.0

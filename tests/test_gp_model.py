@@ -292,3 +292,27 @@ def test_a_failed_fit_leaves_the_previous_model_in_place(monkeypatch) -> None:
     assert torch.equal(mean_after, mean_before)
     model.fit(x_new, y_new, iterations=5)  # and it can be fitted again, warm-started
     assert model.get_state()["X"].shape == (50, 2)
+
+
+@pytest.mark.parametrize("sparse", [False, True])
+def test_predictive_input_gradients_match_autograd(sparse: bool) -> None:
+    """The closed-form Jacobians of the posterior mean and variance in the test inputs (the
+    context estimator's Fisher scoring uses them) equal autograd's, exact and sparse."""
+    from pi_pilco.gp.posterior import predictive, predictive_with_input_gradients
+
+    x, y, _ = _data(300 if sparse else 60, d=3, e=2, seed=8)
+    model = GPDynamicsModel(3, 2, sparse_threshold=200, num_inducing=40)
+    model.fit(x, y, iterations=20)
+    mp = model.moment_params()
+    assert mp.sparse is sparse
+    xs = _data(7, d=3, e=2, seed=9)[0]
+    mean, var, d_mean, d_var = predictive_with_input_gradients(mp, xs)
+    ref_mean, ref_var = predictive(mp, xs)
+    assert torch.equal(mean, ref_mean) and torch.equal(var, ref_var)
+    for got, which in ((d_mean, 0), (d_var, 1)):
+        jac = torch.autograd.functional.jacobian(lambda z, w=which: predictive(mp, z)[w], xs)
+        # (E, m, m, D): each output depends on its own input row only
+        diagonal = torch.einsum("eiid->eid", jac)
+        assert float((jac.abs().sum(2) - diagonal.abs()).max()) < 1e-12
+        # autograd also differentiates the kernel's data-dependent centre: rounding apart
+        torch.testing.assert_close(got, diagonal, rtol=1e-7, atol=1e-10)

@@ -15,7 +15,16 @@ from torch import Tensor
 
 from pi_pilco.moments.gp0 import GPMomentParams
 
-__all__ = ["JITTERS", "GPFitError", "cholesky_with_jitter", "posterior", "predictive", "se_kernel"]
+__all__ = [
+    "JITTERS",
+    "GPFitError",
+    "cholesky_with_jitter",
+    "posterior",
+    "predictive",
+    "predictive_mean_with_input_gradients",
+    "predictive_with_input_gradients",
+    "se_kernel",
+]
 
 DTYPE = torch.float64
 #: Relative jitters tried (times the signal variance) when a Cholesky factorisation fails.
@@ -26,9 +35,14 @@ class GPFitError(RuntimeError):
     """Raised when the GP cannot be trained or its matrices cannot be factorised."""
 
 
-def se_kernel(a: Tensor, b: Tensor, ls: Tensor, sv: Tensor) -> Tensor:
-    """ARD squared-exponential kernel ``(E, n, m)`` between ``a (n, D)`` and ``b (m, D)``."""
-    centre = a.mean(0)  # centring reduces cancellation in the expanded squared distance
+def se_kernel(a: Tensor, b: Tensor, ls: Tensor, sv: Tensor, centre: Tensor | None = None) -> Tensor:
+    """ARD squared-exponential kernel ``(E, n, m)`` between ``a (n, D)`` and ``b (m, D)``.
+
+    :param centre: subtracted from both before the expanded squared distance (which it
+        keeps from cancelling); default ``a``'s mean. A fixed one makes each row's rounding
+        independent of the other rows.
+    """
+    centre = a.mean(0) if centre is None else centre
     aa = (a - centre) / ls[:, None, :]
     bb = (b - centre) / ls[:, None, :]
     sq = aa.pow(2).sum(-1)[:, :, None] + bb.pow(2).sum(-1)[:, None, :] - 2 * aa @ bb.mT
@@ -117,15 +131,69 @@ def posterior(
     return GPMomentParams(*args, sparse=z is not None)
 
 
-def predictive(mp: GPMomentParams, x: Tensor) -> tuple[Tensor, Tensor]:
+def predictive(
+    mp: GPMomentParams, x: Tensor, centre: Tensor | None = None
+) -> tuple[Tensor, Tensor]:
     """Posterior mean and latent variance ``(E, m)`` of ``mp`` at deterministic inputs
     ``x (m, D)``, differentiable in ``x`` (noise not included).
 
     :param mp: a GP's posterior (with ``iK``), e.g. :meth:`GPDynamicsModel.moment_params`.
     :param x: test inputs.
+    :param centre: the kernel's centre (see :func:`se_kernel`).
     """
-    assert mp.iK is not None, "an RBF network has no predictive variance"
-    k = se_kernel(x, mp.X, mp.lengthscales, mp.signal_variance)  # (E, m, n)
-    mean = (k @ mp.beta[:, :, None])[..., 0]
-    var = mp.signal_variance[:, None] - ((k @ mp.iK) * k).sum(-1)
+    mean, var, _, _ = _predictive(mp, x, gradients=False, centre=centre)
     return mean, var
+
+
+def predictive_with_input_gradients(
+    mp: GPMomentParams, x: Tensor, centre: Tensor | None = None
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """:func:`predictive` and its Jacobians in the inputs, in closed form.
+
+    Each test point's mean and variance depend on its own input only, so the Jacobians are
+    ``(E, m, D)``: ``∂μ/∂x = -Σ_n β_n k_n (x - X_n)/ℓ²`` and
+    ``∂v/∂x = 2 Σ_n (k K⁻¹)_n k_n (x - X_n)/ℓ²`` (SE kernel). Cheaper than autograd, which
+    would differentiate the ``k K⁻¹`` product again; the tests check them against autograd.
+
+    :param mp: a GP's posterior (with ``iK``).
+    :param x: test inputs ``(m, D)``.
+    :param centre: the kernel's centre (see :func:`se_kernel`).
+    :return: mean ``(E, m)``, latent variance ``(E, m)``, ``∂mean/∂x`` and ``∂var/∂x``.
+    """
+    mean, var, d_mean, d_var = _predictive(mp, x, gradients=True, centre=centre)
+    assert d_mean is not None and d_var is not None
+    return mean, var, d_mean, d_var
+
+
+def predictive_mean_with_input_gradients(
+    mp: GPMomentParams, x: Tensor, centre: Tensor | None = None
+) -> tuple[Tensor, Tensor]:
+    """The posterior mean ``(E, m)`` and its Jacobian in the inputs ``(E, m, D)`` alone: a
+    cost of ``n`` per test point instead of the variance's ``n²``.
+
+    :param mp: a GP's posterior.
+    :param x: test inputs ``(m, D)``.
+    :param centre: the kernel's centre (see :func:`se_kernel`).
+    """
+    k = se_kernel(x, mp.X, mp.lengthscales, mp.signal_variance, centre)
+    mean = (k @ mp.beta[:, :, None])[..., 0]
+    kb = k * mp.beta[:, None, :]
+    d_mean = -(kb.sum(-1, keepdim=True) * x - kb @ mp.X) * mp.lengthscales.pow(-2)[:, None, :]
+    return mean, d_mean
+
+
+def _predictive(
+    mp: GPMomentParams, x: Tensor, gradients: bool, centre: Tensor | None = None
+) -> tuple[Tensor, Tensor, Tensor | None, Tensor | None]:
+    assert mp.iK is not None, "an RBF network has no predictive variance"
+    k = se_kernel(x, mp.X, mp.lengthscales, mp.signal_variance, centre)  # (E, m, n)
+    mean = (k @ mp.beta[:, :, None])[..., 0]
+    q = (k @ mp.iK) * k
+    var = mp.signal_variance[:, None] - q.sum(-1)
+    if not gradients:
+        return mean, var, None, None
+    inv_sq = mp.lengthscales.pow(-2)[:, None, :]  # (E, 1, D)
+    kb = k * mp.beta[:, None, :]
+    d_mean = -(kb.sum(-1, keepdim=True) * x - kb @ mp.X) * inv_sq
+    d_var = 2.0 * (q.sum(-1, keepdim=True) * x - q @ mp.X) * inv_sq
+    return mean, var, d_mean, d_var
