@@ -116,7 +116,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
     if args.case:
-        print(json.dumps(unit_costs(*args.case, repeats=args.repeats)))
+        n, threshold, inducing = args.case
+        print(json.dumps(unit_costs(n, threshold, inducing, repeats=args.repeats)))
         return
 
     from benchmarks._io import command_line, machine, write_json_atomic

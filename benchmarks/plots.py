@@ -1,5 +1,6 @@
-"""The study's figures: success heatmaps, controllable-area curves, action equivariance and
-learning curves (PNG files, also written to TensorBoard as images)."""
+"""The study's figures: success heatmaps, controllable-area curves, action equivariance,
+learning curves and, where cells were evaluated with an estimated context, measured vs
+estimated (PNG files, also written to TensorBoard as images)."""
 
 from __future__ import annotations
 
@@ -281,6 +282,8 @@ def all_figures(
     """
     from torch.utils.tensorboard import SummaryWriter
 
+    from benchmarks.estimation_report import estimation_data, estimation_figure
+
     paths = []
     # the images replace the last report's: event files would pile up, one per report run
     for old in (folder / "tb").glob("events.out.tfevents.*"):
@@ -301,6 +304,10 @@ def all_figures(
         if data is not None:
             write_json_atomic(folder / f"equivariance_{system}.json", data)
             figs[f"equivariance_{system}"] = equivariance(data, system)
+        estimated = estimation_data(groups, system)
+        if estimated is not None:
+            write_json_atomic(folder / f"estimation_{system}.json", estimated)
+            figs[f"estimation_{system}"] = estimation_figure(estimated)
         for name, fig in figs.items():
             if fig is None:  # nothing to draw (e.g. a study without the 2-D grid)
                 continue

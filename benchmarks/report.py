@@ -37,6 +37,8 @@ _FIGURE_PATTERNS = (
     "equivariance_*.png",
     "equivariance_*.json",
     "oracle_*.png",
+    "estimation_*.png",
+    "estimation_*.json",
 )
 
 

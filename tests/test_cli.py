@@ -16,7 +16,9 @@ from benchmarks import executors
 from benchmarks import sweep as sweep_module
 from benchmarks._io import decode_array
 from benchmarks.cli import main
+from benchmarks.estimation_report import scale_errors
 from benchmarks.registry import ConfigError, study_config
+from benchmarks.report import write_report
 from benchmarks.sweep import cells_of, prepare_root, run_sweep
 
 TINY_PILCO = {
@@ -443,22 +445,35 @@ def test_evaluate_refuses_another_protocol_than_the_results_or_the_study(tmp_pat
 def test_evaluate_with_an_estimated_context_keeps_the_estimates(tmp_path):
     """--context estimated on a Π-PILCO cell: a separate file, the estimates after 10 and 20
     steps for every context and episode, and a natural cell refused by name."""
-    path = tiny_study(tmp_path, grids=("length",))
+    path = tiny_study(tmp_path, grids=("mass_length",))
     root = tmp_path / "study"
     main(["reproduce", "--config", str(path), "--out", str(root), "--workers", "1"])
     cells = cells_of(study_config(path))
     natural, pi = (c for c in cells if c.variant in ("natural", "pi"))
     folder = root / "cells" / pi.key
     done = sweep_module.evaluate_cell(pi, folder, study_config(path), context="estimated")
-    record = json.loads((folder / "estimated_length.json").read_text())
-    assert record == done["length"] and record["meta"]["context"] == "estimated"
+    record = json.loads((folder / "estimated_mass_length.json").read_text())
+    assert record == done["mass_length"] and record["meta"]["context"] == "estimated"
     assert record["estimator"]["estimate"] == ["m", "l"]
     assert record["estimator"]["fixed_at_nominal"] == ["g"]
     assert sorted(record["estimates"]) == ["10", "20"]
     estimates = decode_array(record["estimates"]["20"])
     assert estimates.shape == (len(record["rows"]), 2, 3)
     assert np.all(estimates[..., 2] == 10.0)  # g held at the nominal value
-    assert (folder / "eval_length.json").exists()  # the measured evaluation is untouched
+    assert (folder / "eval_mass_length.json").exists()  # the measured evaluation is untouched
+    # the report's error of the Φ_Π scales: the time scale √(l/g) and the torque scale m·g·l
+    names = record["context_names"]
+    est = {k: estimates[..., i].astype(float) for i, k in enumerate(names)}
+    true = {k: np.array([r[k] for r in record["rows"]])[:, None] for k in names}
+    time_error = np.abs(np.sqrt(est["l"] / est["g"] * true["g"] / true["l"]) - 1)
+    torque = true["m"] * true["g"] * true["l"] / (est["m"] * est["g"] * est["l"])
+    np.testing.assert_allclose(
+        scale_errors(record), np.maximum(time_error, np.abs(torque - 1)), rtol=1e-6
+    )
+    write_report(root, "test")
+    data = json.loads((root / "report" / "estimation_pendulum.json").read_text())
+    assert data["groups"]["pilco"]["seeds"] == [0]
+    assert (root / "report" / "estimation_pendulum.png").exists()
     with pytest.raises(ConfigError, match=r"pendulum-pilco-natural-seed0: an estimated context"):
         sweep_module.evaluate_cell(
             natural, root / "cells" / natural.key, study_config(path), context="estimated"
