@@ -99,7 +99,12 @@ def cmd_train(args: argparse.Namespace) -> None:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> None:
+    import torch
+
     from benchmarks.sweep import Cell, evaluate_cell
+
+    # one thread: several evaluations side by side on a small machine oversubscribe it
+    torch.set_num_threads(1)
 
     _check_counts(args, episodes=1, seed=0)
     folder = Path(args.run)
