@@ -253,10 +253,10 @@ def test_fisher_scoring_gradient_is_the_exact_gradient(pendulum_gp):
     log_prior = est._log_prior[None]
     error = torch.log(torch.full_like(est._log_error, 1e-3))
     params = torch.cat([est._theta + 0.1, error])[None]
-    value, grad, curvature, _ = est._score(params, x, delta, mask, log_prior)
+    value, grad, curvature, _ = est.likelihood.score(params, x, delta, mask, log_prior)
     leaf = params.clone().requires_grad_(True)
-    res, var, log_jac, _ = est._terms(leaf, x, delta, log_prior)
-    ref = est._log_posterior(leaf, res, var, log_jac, mask, log_prior)
+    res, var, log_jac, _ = est.likelihood.terms(leaf, x, delta, log_prior)
+    ref = est.likelihood.log_posterior(leaf, res, var, log_jac, mask, log_prior)
     ref.sum().backward()
     assert float(value) == pytest.approx(float(ref.detach()), rel=1e-12)
     torch.testing.assert_close(grad, leaf.grad, rtol=1e-9, atol=1e-9)
@@ -272,15 +272,19 @@ def test_fisher_steps_are_independent_across_a_batch(pendulum_gp):
     w = x.shape[0]
     log_prior = est._log_prior[None]
     start = torch.cat([est._theta, est._log_error])[None]
-    one, _ = est.fisher_steps(start, x[None], delta[None], torch.ones(1, w), log_prior, 3)
-    half, _ = est.fisher_steps(
+    one, _ = est.likelihood.fisher_steps(
+        start, x[None], delta[None], torch.ones(1, w), log_prior, 3
+    )
+    half, _ = est.likelihood.fisher_steps(
         start, x[None, : w // 2], delta[None, : w // 2], torch.ones(1, w // 2), log_prior, 3
     )
     mask = torch.ones(2, w, dtype=torch.float64)
     mask[1, w // 2 :] = 0.0
     x2 = torch.stack([x, torch.cat([x[: w // 2], torch.zeros_like(x[w // 2 :])])])
     d2 = torch.stack([delta, torch.cat([delta[: w // 2], torch.zeros_like(delta[w // 2 :])])])
-    both, _ = est.fisher_steps(start.expand(2, -1), x2, d2, mask, log_prior.expand(2, -1), 3)
+    both, _ = est.likelihood.fisher_steps(
+        start.expand(2, -1), x2, d2, mask, log_prior.expand(2, -1), 3
+    )
     # equal up to the batched linear solve's rounding
     torch.testing.assert_close(both[0], one[0], rtol=1e-7, atol=1e-9)
     torch.testing.assert_close(both[1], half[0], rtol=1e-7, atol=1e-9)
@@ -296,12 +300,12 @@ def test_fisher_steps_never_return_a_worse_point(pendulum_gp):
     start = torch.cat([est._theta - 0.6, est._log_error])[None]
 
     def value(p: torch.Tensor) -> float:
-        res, var, log_jac, _ = est._terms(p, x, delta, log_prior)
-        return float(est._log_posterior(p, res, var, log_jac, mask, log_prior))
+        res, var, log_jac, _ = est.likelihood.terms(p, x, delta, log_prior)
+        return float(est.likelihood.log_posterior(p, res, var, log_jac, mask, log_prior))
 
     previous = value(start)
     for iterations in (1, 2, 4):
-        got = value(est.fisher_steps(start, x, delta, mask, log_prior, iterations)[0])
+        got = value(est.likelihood.fisher_steps(start, x, delta, mask, log_prior, iterations)[0])
         assert got >= previous
         previous = got
 
