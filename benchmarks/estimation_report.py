@@ -1,6 +1,7 @@
 """The report's view of evaluations with an estimated context (``pi-bench evaluate --context
-estimated``): strict success over the (mass, length) grid with the measured and with the
-estimated context side by side, and the error of the scales Φ_Π uses after 20 steps."""
+estimated``): strict success with the measured and with the estimated context side by side
+(over the (mass, length) grid, with a map of the error of the scales Φ_Π uses after 20
+steps, and along the 1-D sweeps)."""
 
 from __future__ import annotations
 
@@ -54,79 +55,118 @@ def scale_errors(record: dict[str, Any], step: str = ERROR_STEP) -> np.ndarray:
 def estimation_data(
     groups: dict[Group, dict[int, dict[str, Any]]], system: str
 ) -> dict[str, Any] | None:
-    """Per Π group of ``system`` with seeds evaluated both ways on the (mass, length) grid:
-    mean strict success measured and estimated, and the median scale error after 20 steps
-    (means over those seeds). None when there is none."""
-    out: dict[str, Any] = {"system": system, "error_step": int(ERROR_STEP), "groups": {}}
+    """Per grid and Π group of ``system`` with seeds evaluated both ways: mean strict success
+    measured and estimated per context, the median scale error after 20 steps, and the
+    fraction of contexts with strict success ≥ 0.9 (means over those seeds). None when no
+    cell of ``system`` was evaluated with an estimated context."""
+    out: dict[str, Any] = {"system": system, "error_step": int(ERROR_STEP), "grids": {}}
     for (sys_name, algo, variant), seeds in sorted(groups.items()):
         if sys_name != system or variant != "pi":
             continue
-        measured, estimated, errors, used = [], [], [], []
         for seed, entry in sorted(seeds.items()):
-            path = Path(entry["folder"]) / "estimated_mass_length.json"
-            if "mass_length" not in entry or not path.exists():
-                continue
-            record = json.loads(path.read_text())
-            measured.append(success_rates(entry["mass_length"])[0])
-            estimated.append(success_rates(record)[0])
-            errors.append(np.median(scale_errors(record), axis=1))
-            used.append(seed)
-            out.setdefault("shape", record["shape"])
-            out.setdefault("mass_multipliers", record["mass_multipliers"])
-            out.setdefault("length_multipliers", record["length_multipliers"])
-            out.setdefault("n_episodes", record["meta"]["n_episodes"])
-        if used:
-            out["groups"][algo] = {
-                "seeds": used,
-                "strict_measured": np.mean(measured, axis=0).tolist(),
-                "strict_estimated": np.mean(estimated, axis=0).tolist(),
-                "median_scale_error": np.mean(errors, axis=0).tolist(),
-                "area_measured": float(np.mean([np.mean(m >= 0.9) for m in measured])),
-                "area_estimated": float(np.mean([np.mean(e >= 0.9) for e in estimated])),
+            for path in sorted(Path(entry["folder"]).glob("estimated_*.json")):
+                grid = path.stem.removeprefix("estimated_")
+                if grid not in entry:  # no measured evaluation to compare with
+                    continue
+                record = json.loads(path.read_text())
+                g = out["grids"].setdefault(
+                    grid,
+                    {
+                        "shape": record["shape"],
+                        "mass_multipliers": record["mass_multipliers"],
+                        "length_multipliers": record["length_multipliers"],
+                        "n_episodes": record["meta"]["n_episodes"],
+                        "groups": {},
+                    },
+                )
+                acc = g["groups"].setdefault(
+                    algo, {"seeds": [], "measured": [], "estimated": [], "errors": []}
+                )
+                acc["seeds"].append(seed)
+                acc["measured"].append(success_rates(entry[grid])[0])
+                acc["estimated"].append(success_rates(record)[0])
+                acc["errors"].append(np.median(scale_errors(record), axis=1))
+    for g in out["grids"].values():
+        for algo, acc in g["groups"].items():
+            g["groups"][algo] = {
+                "seeds": acc["seeds"],
+                "strict_measured": np.mean(acc["measured"], axis=0).tolist(),
+                "strict_estimated": np.mean(acc["estimated"], axis=0).tolist(),
+                "median_scale_error": np.mean(acc["errors"], axis=0).tolist(),
+                "area_measured": float(np.mean([np.mean(m >= 0.9) for m in acc["measured"]])),
+                "area_estimated": float(np.mean([np.mean(e >= 0.9) for e in acc["estimated"]])),
             }
-    return out if out["groups"] else None
+    return out if out["grids"] else None
 
 
 def estimation_figure(data: dict[str, Any]) -> Any:
-    """One row per algorithm: strict success measured, estimated, and the scale error map."""
+    """The (mass, length) grid: one row per algorithm with strict success measured, estimated
+    and the scale-error map; the 1-D sweeps: strict success measured (solid) and estimated
+    (dashed) along the swept multiplier. None when there is nothing to draw."""
     import matplotlib.pyplot as plt
 
     from benchmarks.plots import _label
 
-    algos = list(data["groups"])
-    n_mass, n_length = data["shape"]
-    mass = np.asarray(data["mass_multipliers"]).reshape(n_mass, n_length)[:, 0]
-    length = np.asarray(data["length_multipliers"]).reshape(n_mass, n_length)[0]
-    extent = (length[0] - 0.05, length[-1] + 0.05, mass[0] - 0.05, mass[-1] + 0.05)
+    grids = data["grids"]
+    two_d = grids.get("mass_length")
+    sweeps = [g for g in ("length", "mass") if g in grids]
+    rows = (len(two_d["groups"]) if two_d else 0) + (1 if sweeps else 0)
+    if not rows:
+        return None
     fig, axes = plt.subplots(
-        len(algos), 3, figsize=(12.5, 3.4 * len(algos) + 0.5), squeeze=False,
-        constrained_layout=True,
-    )  # fmt: skip
-    for i, algo in enumerate(algos):
-        entry = data["groups"][algo]
-        n = len(entry["seeds"])
-        label = f"{_label(algo, 'pi')} ({n} seed{'s' * (n != 1)})"
-        panels = (
-            ("strict_measured", "measured context", "viridis", (0.0, 1.0), "strict success"),
-            ("strict_estimated", "estimated online", "viridis", (0.0, 1.0), "strict success"),
-            ("median_scale_error", f"Φ_Π scale error after {data['error_step']} steps", "magma_r",
-             (0.0, 0.2), "median relative error"),
-        )  # fmt: skip
-        for j, (key, title, cmap, (low, high), bar) in enumerate(panels):
-            ax = axes[i][j]
-            grid = np.asarray(entry[key]).reshape(n_mass, n_length)
-            image = ax.imshow(
-                grid, origin="lower", vmin=low, vmax=high, cmap=cmap, extent=extent,
-                aspect="auto",
+        rows, 3, figsize=(12.5, 3.4 * rows + 0.5), squeeze=False, constrained_layout=True
+    )
+    row = 0
+    if two_d:
+        n_mass, n_length = two_d["shape"]
+        mass = np.asarray(two_d["mass_multipliers"]).reshape(n_mass, n_length)[:, 0]
+        length = np.asarray(two_d["length_multipliers"]).reshape(n_mass, n_length)[0]
+        extent = (length[0] - 0.05, length[-1] + 0.05, mass[0] - 0.05, mass[-1] + 0.05)
+        for algo, entry in two_d["groups"].items():
+            n = len(entry["seeds"])
+            label = f"{_label(algo, 'pi')} ({n} seed{'s' * (n != 1)})"
+            panels = (
+                ("strict_measured", "measured context", "viridis", 1.0, "strict success"),
+                ("strict_estimated", "estimated online", "viridis", 1.0, "strict success"),
+                ("median_scale_error", f"Φ_Π scale error after {data['error_step']} steps",
+                 "magma_r", 0.2, "median relative error"),
             )  # fmt: skip
-            ax.plot(1.0, 1.0, "r+", ms=10, mew=2)
-            ax.set_title(f"{label}: {title}", fontsize=9)
-            ax.set_xlabel("pole length multiplier")
-            ax.set_ylabel("pole mass multiplier")
-            fig.colorbar(image, ax=ax, shrink=0.8, label=bar)
+            for j, (key, title, cmap, high, bar) in enumerate(panels):
+                ax = axes[row][j]
+                grid = np.asarray(entry[key]).reshape(n_mass, n_length)
+                image = ax.imshow(
+                    grid, origin="lower", vmin=0.0, vmax=high, cmap=cmap, extent=extent,
+                    aspect="auto",
+                )  # fmt: skip
+                ax.plot(1.0, 1.0, "r+", ms=10, mew=2)
+                ax.set_title(f"{label}: {title}", fontsize=9)
+                ax.set_xlabel("pole length multiplier")
+                ax.set_ylabel("pole mass multiplier")
+                fig.colorbar(image, ax=ax, shrink=0.8, label=bar)
+            row += 1
+    if sweeps:
+        for j, name in enumerate(sweeps):
+            ax = axes[row][j]
+            g = grids[name]
+            x = np.asarray(g[f"{name}_multipliers"])
+            for k, (algo, entry) in enumerate(g["groups"].items()):
+                n = len(entry["seeds"])
+                colour = f"C{k}"
+                label = f"{_label(algo, 'pi')} ({n} seed{'s' * (n != 1)})"
+                ax.plot(x, entry["strict_measured"], "-o", color=colour, ms=3,
+                        label=f"{label}, measured")  # fmt: skip
+                ax.plot(x, entry["strict_estimated"], "--s", color=colour, ms=3,
+                        label=f"{label}, estimated")  # fmt: skip
+            ax.set_xlabel(f"pole {name} multiplier")
+            ax.set_ylabel("strict success")
+            ax.set_ylim(-0.02, 1.02)
+            ax.set_title(f"{name} sweep ({g['n_episodes']} episodes per context)", fontsize=9)
+            ax.legend(fontsize=7)
+        for j in range(len(sweeps), 3):
+            axes[row][j].axis("off")
     fig.suptitle(
-        f"{data['system']}: the context measured vs estimated from the nominal prior "
-        f"({data['n_episodes']} episodes per context; + = training context)",
+        f"{data['system']}: the context measured vs estimated online from the nominal prior "
+        "(+ = training context)",
         fontsize=10,
     )
     return fig

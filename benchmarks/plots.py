@@ -307,7 +307,7 @@ def all_figures(
         estimated = estimation_data(groups, system)
         if estimated is not None:
             write_json_atomic(folder / f"estimation_{system}.json", estimated)
-            figs[f"estimation_{system}"] = estimation_figure(estimated)
+            figs[f"estimation_{system}"] = estimation_figure(estimated)  # None: nothing to draw
         for name, fig in figs.items():
             if fig is None:  # nothing to draw (e.g. a study without the 2-D grid)
                 continue

@@ -445,7 +445,7 @@ def test_evaluate_refuses_another_protocol_than_the_results_or_the_study(tmp_pat
 def test_evaluate_with_an_estimated_context_keeps_the_estimates(tmp_path):
     """--context estimated on a Π-PILCO cell: a separate file, the estimates after 10 and 20
     steps for every context and episode, and a natural cell refused by name."""
-    path = tiny_study(tmp_path, grids=("mass_length",))
+    path = tiny_study(tmp_path, grids=("mass_length", "length"))
     root = tmp_path / "study"
     main(["reproduce", "--config", str(path), "--out", str(root), "--workers", "1"])
     cells = cells_of(study_config(path))
@@ -472,7 +472,8 @@ def test_evaluate_with_an_estimated_context_keeps_the_estimates(tmp_path):
     )
     write_report(root, "test")
     data = json.loads((root / "report" / "estimation_pendulum.json").read_text())
-    assert data["groups"]["pilco"]["seeds"] == [0]
+    assert sorted(data["grids"]) == ["length", "mass_length"]
+    assert data["grids"]["length"]["groups"]["pilco"]["seeds"] == [0]
     assert (root / "report" / "estimation_pendulum.png").exists()
     with pytest.raises(ConfigError, match=r"pendulum-pilco-natural-seed0: an estimated context"):
         sweep_module.evaluate_cell(
