@@ -93,6 +93,10 @@ def estimation_data(
                 "strict_measured": np.mean(acc["measured"], axis=0).tolist(),
                 "strict_estimated": np.mean(acc["estimated"], axis=0).tolist(),
                 "median_scale_error": np.mean(acc["errors"], axis=0).tolist(),
+                # the strict-success area: success integrated over the box (comparable across
+                # episode counts), and the share of contexts at >= 0.9
+                "mean_strict_measured": float(np.mean(acc["measured"])),
+                "mean_strict_estimated": float(np.mean(acc["estimated"])),
                 "area_measured": float(np.mean([np.mean(m >= 0.9) for m in acc["measured"]])),
                 "area_estimated": float(np.mean([np.mean(e >= 0.9) for e in acc["estimated"]])),
             }
