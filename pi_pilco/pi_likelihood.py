@@ -110,7 +110,7 @@ class PiTransitionLikelihood:
         :param log_prior: log of every context variable ``(B, K)`` (the held values).
         :param jacobians: also return ``∂res/∂params`` and ``∂var/∂params``, ``(B, W, E, P)``.
         :param frozen: the GP variances (noise included) to use instead of computing them,
-            ``(B, W, E)`` (see ``frozen_variance``).
+            ``(B, W, E)`` (the estimator's ``frozen_variance``).
         :return: ``Δz_Π - r·μ`` and ``r²·v + error`` ``(B, W, E)``, ``Σ log k_z`` ``(B,)``, and
             the Jacobians or None.
         """
