@@ -169,8 +169,8 @@ def estimation_figure(data: dict[str, Any]) -> Any:
         for j in range(len(sweeps), 3):
             axes[row][j].axis("off")
     fig.suptitle(
-        f"{data['system']}: the context measured vs estimated online from the nominal prior "
-        "(+ = training context)",
+        f"{data['system']}: the context measured vs estimated online from the nominal prior"
+        + (" (+ = training context)" if two_d else ""),
         fontsize=10,
     )
     return fig
