@@ -79,7 +79,13 @@ def main() -> None:
     parser.add_argument("--grid", type=int, default=11, help="points per axis in [0.5, 1.5]")
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--window", type=int, default=20)
-    parser.add_argument("--iterations", type=int, default=2, help="Fisher steps per update")
+    parser.add_argument(
+        "--iterations",
+        type=int,
+        default=2,
+        help="Fisher steps per update (2: the committed context_estimation.json; the "
+        "estimator's default is 1)",
+    )
     parser.add_argument("--out", default="benchmarks/results/context_estimation.json")
     args = parser.parse_args()
 

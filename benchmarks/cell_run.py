@@ -121,7 +121,8 @@ def _load_sb3_cell(cell: Cell, folder: Path, env: Any) -> Any:
         ) from err
 
 
-#: the online context estimator of ``pi-bench evaluate --context estimated``
+#: the online context estimator of ``pi-bench evaluate --context estimated`` (two Fisher steps,
+#: as the committed study files were made; each file records these)
 ESTIMATOR_SETTINGS: dict[str, Any] = {"window": 20, "iterations": 2}
 
 

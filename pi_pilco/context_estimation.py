@@ -150,7 +150,7 @@ class GPContextEstimator:
         training_context: Mapping[str, float] | None = None,
         transition_steps: int | None = None,
         prior_std: float = 1.0,
-        iterations: int = 2,
+        iterations: int = 1,
         max_step: float = 0.5,
         time_scaling: bool = True,
         bounds: Mapping[str, tuple[float, float]] | None = None,

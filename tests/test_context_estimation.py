@@ -342,7 +342,7 @@ def test_the_window_keeps_the_informative_transitions(pendulum_gp, keep):
 def test_a_batch_of_episodes_estimates_each_as_alone(pendulum_gp):
     """start/step on two episodes give each the estimate the single-episode path gives."""
     gp, transform = pendulum_gp
-    kwargs = {"estimate": ("m", "l"), "fixed": {"g": 10.0}, "window": 8}
+    kwargs = {"estimate": ("m", "l"), "fixed": {"g": 10.0}, "window": 8, "iterations": 3}
     est = GPContextEstimator(gp, transform=transform, training_context=NOMINAL, **kwargs)
     contexts = [{"m": 0.7, "l": 1.3, "g": 10.0}, {"m": 1.4, "l": 0.6, "g": 10.0}]
     singles = []
