@@ -87,6 +87,14 @@ class PiTransitionLikelihood:
         self._log_train = torch.log(
             torch.as_tensor(transform.context_vector(training_context), dtype=DTYPE)
         )
+        # ∂/∂θ of log k, log k_z and log r: constant matrices (d, D), (d, E), (d,)
+        self._d_log_k = self._select @ self.input_exp.mT
+        self._d_log_k_z = self._d_log_k[:, self._state_obs]
+        self._d_log_r = (
+            self._select @ self._time_exp
+            if time_scaling
+            else torch.zeros(len(self._est_idx), dtype=DTYPE)
+        )
 
     def terms(
         self,
@@ -147,10 +155,7 @@ class PiTransitionLikelihood:
         log_jac = log_k_z.sum(-1)
         if not jacobians:
             return res, var, log_jac, None
-        # ∂/∂θ of log k, log k_z and log r: constant matrices (d, D), (d, E), (d,)
-        a_k = self._select @ self.input_exp.mT
-        a_z = a_k[:, self._state_obs]
-        a_r = self._select @ self._time_exp if self.time_scaling else torch.zeros(d, dtype=DTYPE)
+        a_k, a_z, a_r = self._d_log_k, self._d_log_k_z, self._d_log_r
         # the GP's sensitivity to each log input scale: ∂μ/∂x · x  (B, W, E, D)
         s_mean = d_mean.permute(1, 0, 2).reshape(b, w, -1, dim) * x_pi[:, :, None, :]
         if frozen is None:
@@ -192,7 +197,7 @@ class PiTransitionLikelihood:
         mask: torch.Tensor,
         log_prior: torch.Tensor,
     ) -> torch.Tensor:
-        """Log posterior ``(B,)`` from :meth:`_terms`' outputs (``mask (B, W)``: kept rows)."""
+        """Log posterior ``(B,)`` from :meth:`terms`' outputs (``mask (B, W)``: kept rows)."""
         d = len(self._est_idx)
         log_n = -0.5 * (res.pow(2) / var + var.log() + _LOG_2PI)
         z_theta = (params[:, :d] - log_prior[:, self._est_idx]) / self.prior_std
@@ -216,7 +221,7 @@ class PiTransitionLikelihood:
         tuple[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor, torch.Tensor, torch.Tensor
     ]:
         """The data terms' exact gradient ``(B, P)`` and Gauss–Newton curvature
-        ``(B, P, P)``, with :meth:`_terms`' outputs and each transition's Fisher information
+        ``(B, P, P)``, with :meth:`terms`' outputs and each transition's Fisher information
         about the context (the trace of its curvature's context block, ``(B, W)``)."""
         d = len(self._est_idx)
         res, var, log_jac, jac = self.terms(params, x, delta, log_prior, True, frozen)
@@ -226,9 +231,7 @@ class PiTransitionLikelihood:
         inv = (1.0 / var)[..., None]
         r = res[..., None]
         grad = (m * (-r * inv * j_res + 0.5 * (r.pow(2) * inv - 1.0) * inv * j_var)).sum((1, 2))
-        grad[:, :d] += mask.sum(-1, keepdim=True) * (self._select @ self.input_exp.mT)[
-            :, self._state_obs
-        ].sum(-1)
+        grad[:, :d] += mask.sum(-1, keepdim=True) * self._d_log_k_z.sum(-1)
         a = (m * inv).sqrt() * j_res
         c = (0.5 * m).sqrt() * inv * j_var
         curvature = torch.einsum("bwep,bweq->bpq", a, a) + torch.einsum("bwep,bweq->bpq", c, c)

@@ -315,20 +315,8 @@ def test_the_window_keeps_the_informative_transitions(pendulum_gp, keep):
     """Random torques identify the torque scale; transitions at rest with no torque do not.
     With a window of 10, keeping the informative transitions holds the estimate; keeping the
     recent ones leaves only rest, where the estimate drifts (truth m·g·l = 14 x 0.6)."""
-    gp, transform = pendulum_gp
     context = {"m": 1.4, "l": 0.6, "g": 10.0}
-    est = GPContextEstimator(
-        gp,
-        estimate=("m", "l"),
-        fixed={"g": 10.0},
-        transform=transform,
-        training_context=NOMINAL,
-        window=10,
-        keep=keep,
-    )
-    est.reset(NOMINAL)
-    for obs, action, nxt in natural_transitions(context, 60, seed=7):
-        est.update(obs, action, nxt)
+    est = estimate_after(pendulum_gp, context, 60, window=10, keep=keep)
     rest = np.array([-1.0, 0.0, 0.0])  # hanging down, at rest
     for _ in range(40):
         est.update(rest, np.zeros(1), rest)
