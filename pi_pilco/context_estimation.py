@@ -31,6 +31,11 @@ many episodes are estimated at once.
 **The window.** ``window`` transitions are kept. By default the one dropped after each update is
 the one with the least Fisher information about the context, not the oldest: once the pole
 rests upright, new transitions say little, and a window of them alone lets the estimate drift.
+Once an episode's estimate has converged (its last refit moved no log parameter by more than
+:data:`CONVERGED`), a new transition less informative than every kept one would be the one
+dropped, so it is dropped at once and that episode is not refitted (``skip_uninformative``):
+its window, and so its posterior, are unchanged. Once the pole rests, most updates are such,
+which makes batched evaluations about three times cheaper.
 
 **The control step.** The env's step ``dt`` is fixed in seconds, so the Π-time of one step,
 ``dt·√(g/l)`` on the pendulum, changes with the context: the GP learned increments over the
@@ -58,7 +63,9 @@ __all__ = ["ContextBatch", "GPContextEstimator"]
 
 DTYPE = torch.float64
 #: episodes refitted together in :meth:`GPContextEstimator.step`
-_CHUNK = 512
+_CHUNK = 256
+#: an estimate has converged when its last refit moved no log parameter by more than this
+CONVERGED = 1e-3
 
 
 @dataclass
@@ -84,6 +91,11 @@ class ContextBatch:
     transitions: torch.Tensor  #: transitions taken in ``(B,)``, int64
     skipped: torch.Tensor  #: non-finite transitions skipped ``(B,)``, int64
     clipped: torch.Tensor  #: whether the estimate was clipped at the last update ``(B,)``
+    #: each slot's Fisher information about the context at the last refit ``(B, W + 1)``
+    information: torch.Tensor
+    refits: torch.Tensor  #: refits done ``(B,)``, int64
+    #: the largest change of a log parameter at the last refit ``(B,)`` (inf before the first)
+    last_move: torch.Tensor
     updates: int = 0
 
     @property
@@ -135,6 +147,10 @@ class GPContextEstimator:
         evaluations of thousands of episodes affordable, and on the pendulum it is as
         accurate as the exact likelihood (default). False: the exact likelihood's variance
         in every refit (:meth:`log_likelihood` is always exact).
+    :param skip_uninformative: with ``keep="informative"``, once an episode's estimate has
+        converged, drop a new transition less informative than every kept one at once, without
+        refitting that episode (its window is unchanged); False refits every episode at every
+        update.
     :raises ValueError: for a model trained on a natural env, an unfitted GP, names that are not
         context variables, a variable both estimated and fixed, a window < 1, or bad bounds.
     """
@@ -157,6 +173,7 @@ class GPContextEstimator:
         inducing_points: int | None = None,
         keep: Literal["informative", "recent"] = "informative",
         frozen_variance: bool = True,
+        skip_uninformative: bool = True,
     ) -> None:
         self.layout: Any = None
         if isinstance(model, GPDynamicsModel):
@@ -228,6 +245,7 @@ class GPContextEstimator:
             )
         self.keep = keep
         self.frozen_variance = bool(frozen_variance)
+        self.skip_uninformative = bool(skip_uninformative)
         self.bounds = dict(bounds or {})
         for name, pair in self.bounds.items():
             if name not in self.estimate:
@@ -273,6 +291,7 @@ class GPContextEstimator:
             "transitions": 0,
             "skipped_nonfinite": 0,
             "clipped": False,
+            "refits": 0,
         }
 
     @property
@@ -327,6 +346,7 @@ class GPContextEstimator:
         contexts = self.step(self._batch, pending[0][None], act[None], nxt[None])
         self.diagnostics["transitions"] = int(self._batch.transitions[0])
         self.diagnostics["clipped"] = bool(self._batch.clipped[0])
+        self.diagnostics["refits"] = int(self._batch.refits[0])
         self._context = contexts[0]
         return self.context
 
@@ -374,6 +394,9 @@ class GPContextEstimator:
             transitions=torch.zeros(b, dtype=torch.int64),
             skipped=torch.zeros(b, dtype=torch.int64),
             clipped=torch.zeros(b, dtype=torch.bool),
+            information=torch.zeros(b, slots, dtype=DTYPE),
+            refits=torch.zeros(b, dtype=torch.int64),
+            last_move=torch.full((b,), math.inf, dtype=DTYPE),
         )
 
     def step(
@@ -384,8 +407,9 @@ class GPContextEstimator:
         next_observation: np.ndarray,
     ) -> list[dict[str, float]]:
         """One GP transition per episode (the action held for ``transition_steps`` env
-        steps), then a refit of every episode; rows with non-finite values are skipped and
-        counted in ``batch.skipped``.
+        steps), then a refit of every episode whose window changed (every episode with
+        ``skip_uninformative=False`` or ``keep="recent"``); rows with non-finite values are
+        skipped and counted in ``batch.skipped``, refits in ``batch.refits``.
 
         :param batch: from :meth:`start`, updated in place.
         :param observation: natural observations ``(B, d_obs)`` before the held action.
@@ -407,52 +431,126 @@ class GPContextEstimator:
             z1[:, angles] = self.layout.angles_of(nxt)
             delta = z1 - z0
             delta[:, angles] = (delta[:, angles] + np.pi) % (2 * np.pi) - np.pi
-        rows = torch.as_tensor(np.flatnonzero(valid))
-        free = batch.free[rows]
         x_new = torch.as_tensor(np.concatenate([obs, act], 1), dtype=DTYPE)
+        delta_new = torch.as_tensor(delta, dtype=DTYPE)
         batch.updates += 1
-        batch.x[rows, free] = x_new[rows]
-        batch.delta[rows, free] = torch.as_tensor(delta, dtype=DTYPE)[rows]
-        if self.frozen_variance:
-            new_var = torch.cat(
-                [
-                    self.likelihood.gp_variance(batch.params[c], x_new[c, None], batch.log_prior[c])
-                    for c in (slice(i, i + _CHUNK) for i in range(0, batch.size, _CHUNK))
-                ]
+        lazy = self.keep == "informative" and self.skip_uninformative
+        valid_t = torch.as_tensor(valid)
+        take = valid_t.clone()
+        settled = torch.zeros_like(take)
+        least = torch.zeros(batch.size, dtype=DTYPE)
+        if lazy:
+            kept = batch.mask > 0
+            least = torch.where(kept, batch.information, math.inf).amin(1)
+            settled = (kept.sum(1) >= self.window) & (batch.last_move <= CONVERGED) & take
+            if self.frozen_variance:  # a bound from the GP mean decides most without variances
+                rows = torch.nonzero(settled)[:, 0]
+                bound = self._chunked(
+                    lambda c: self.likelihood.information_bound(
+                        batch.params[c], x_new[c, None], delta_new[c, None], batch.log_prior[c]
+                    )[:, 0],
+                    rows,
+                )
+                take[rows[bound < least[rows]]] = False
+        rows = torch.nonzero(take)[:, 0]
+        new_var = (
+            self._chunked(
+                lambda c: self.likelihood.gp_variance(
+                    batch.params[c], x_new[c, None], batch.log_prior[c]
+                )[:, 0],
+                rows,
+                (self.likelihood.log_error0.shape[0],),
             )
-            batch.gp_var[rows, free] = new_var[rows, 0]
+            if self.frozen_variance
+            else None
+        )
+        if lazy and bool(settled[rows].any()):
+            # the exact information of the rest; a transition below every kept one would be
+            # the one dropped: the window, and so the posterior, stay as they are
+            pick = settled[rows]
+            undecided = rows[pick]
+            frozen = None if new_var is None else new_var[pick][:, None]
+            one = torch.ones(undecided.numel(), 1, dtype=DTYPE)
+            info = self.likelihood.data_score(
+                batch.params[undecided],
+                x_new[undecided, None],
+                delta_new[undecided, None],
+                one,
+                batch.log_prior[undecided],
+                frozen,
+            )[3][:, 0]
+            keep_row = torch.ones_like(pick)
+            keep_row[torch.nonzero(pick)[:, 0]] = info >= least[undecided]
+            rows = rows[keep_row]
+            new_var = None if new_var is None else new_var[keep_row]
+        free = batch.free[rows]
+        batch.x[rows, free] = x_new[rows]
+        batch.delta[rows, free] = delta_new[rows]
+        if new_var is not None:
+            batch.gp_var[rows, free] = new_var
         batch.mask[rows, free] = 1.0
         batch.age[rows, free] = float(batch.updates)
-        batch.transitions[rows] += 1
-        batch.skipped[torch.as_tensor(np.flatnonzero(~valid))] += 1
+        batch.transitions[valid_t] += 1
+        batch.skipped[~valid_t] += 1
+        refit = rows if lazy else torch.arange(batch.size)
+        if refit.numel():
+            self._refit(batch, refit)
+        return self._contexts(batch)
+
+    @staticmethod
+    def _chunked(fn: Any, rows: torch.Tensor, width: tuple[int, ...] = ()) -> torch.Tensor:
+        """``fn`` over ``rows`` in chunks (the kernels' memory), concatenated; ``width``: the
+        shape of one row's result (for no rows)."""
+        if not rows.numel():
+            return torch.zeros((0, *width), dtype=DTYPE)
+        return torch.cat([fn(rows[i : i + _CHUNK]) for i in range(0, rows.numel(), _CHUNK)])
+
+    def _refit(self, batch: ContextBatch, rows: torch.Tensor) -> None:
+        """Fisher steps for the episodes ``rows``, then each one's next slot."""
         # episodes are independent: chunks bound the memory of the (E, rows, n) kernels
-        results = [
-            self.likelihood.fisher_steps(
+        results = []
+        for i in range(0, rows.numel(), _CHUNK):
+            c = rows[i : i + _CHUNK]
+            mask = batch.mask[c]
+            # the kept slots first, in slot order: while windows fill, most slots are empty
+            used = max(int(mask.sum(1).max()), 1)
+            order = torch.argsort(mask, dim=1, descending=True, stable=True)[:, :used]
+
+            def kept(t: torch.Tensor, order: torch.Tensor = order) -> torch.Tensor:
+                return t.gather(1, order[..., None].expand(-1, -1, t.shape[-1]))
+
+            params, information = self.likelihood.fisher_steps(
                 batch.params[c],
-                batch.x[c],
-                batch.delta[c],
-                batch.mask[c],
+                kept(batch.x[c]),
+                kept(batch.delta[c]),
+                mask.gather(1, order),
                 batch.log_prior[c],
                 self.iterations,
-                batch.gp_var[c] if self.frozen_variance else None,
+                kept(batch.gp_var[c]) if self.frozen_variance else None,
             )
-            for c in (slice(i, i + _CHUNK) for i in range(0, batch.size, _CHUNK))
-        ]
+            slots = torch.zeros_like(mask).scatter_(1, order, information)
+            results.append((params, slots))
         params = torch.cat([r[0] for r in results])
         information = torch.cat([r[1] for r in results])
         d = len(self._est_idx)
         theta = params[:, :d]
-        clipped = torch.minimum(torch.maximum(theta, batch.low), batch.high)
-        batch.clipped = (clipped != theta).any(1)
-        batch.params = torch.cat([clipped, params[:, d:]], 1)
+        clipped = torch.minimum(torch.maximum(theta, batch.low[rows]), batch.high[rows])
+        batch.clipped[rows] = (clipped != theta).any(1)
+        params = torch.cat([clipped, params[:, d:]], 1)
+        batch.last_move[rows] = (params - batch.params[rows]).abs().amax(1)
+        batch.params[rows] = params
+        batch.information[rows] = information
+        batch.refits[rows] += 1
         # the next slot: an empty one, else the one to drop
-        empty = batch.mask == 0
-        score = information if self.keep == "informative" else batch.age
+        mask = batch.mask[rows]
+        empty = mask == 0
+        score = information if self.keep == "informative" else batch.age[rows]
         score = torch.where(empty, torch.full_like(score, -math.inf), score)
-        batch.free = torch.argmin(score, 1)
+        free = torch.argmin(score, 1)
         full = ~empty.any(1)
-        batch.mask[full, batch.free[full]] = 0.0
-        return self._contexts(batch)
+        mask[full, free[full]] = 0.0
+        batch.mask[rows] = mask
+        batch.free[rows] = free
 
     def context_rows(self, batch: ContextBatch) -> np.ndarray:
         """Each episode's estimate ``(B, K)``, natural units, in the transform's context order

@@ -238,6 +238,22 @@ class PiTransitionLikelihood:
         information = (a[..., :d].pow(2) + c[..., :d].pow(2)).sum((2, 3))
         return (res, var, log_jac), grad, curvature, information
 
+    def information_bound(
+        self, params: torch.Tensor, x: torch.Tensor, delta: torch.Tensor, log_prior: torch.Tensor
+    ) -> torch.Tensor:
+        """An upper bound ``(B, W)`` of each transition's Fisher information about the context
+        (as :meth:`data_score` gives it with frozen variances) over every GP variance the GP
+        can predict, from the GP mean alone: the residual's part is largest at the least
+        variance (floored latent plus noise), and the variance's part ``2 (r²v / (r²v + s²))²
+        ∂log r²`` is below ``2 ∂log r²`` per output."""
+        d = len(self._est_idx)
+        least = self._latent_floor[:, 0] + self.posterior.noise_variance  # (E,)
+        frozen = least.expand(x.shape[0], x.shape[1], -1)
+        _, var, _, jac = self.terms(params, x, delta, log_prior, True, frozen)
+        assert jac is not None
+        res_part = (jac[0][..., :d].pow(2) / var[..., None]).sum((2, 3))
+        return res_part + 2.0 * var.shape[-1] * self._d_log_r.pow(2).sum()
+
     def score(
         self,
         params: torch.Tensor,

@@ -353,3 +353,74 @@ def test_a_batch_of_episodes_estimates_each_as_alone(pendulum_gp):
         assert out[0][k] == pytest.approx(singles[0][k], rel=1e-6)
         assert out[1][k] == pytest.approx(singles[1][k], rel=0.05)  # one transition fewer
     assert out[0]["g"] == 10.0
+
+
+def test_uninformative_transitions_skip_the_refit_and_change_nothing(pendulum_gp):
+    """Once the estimate has converged, a transition at rest (less informative than every kept
+    one) is dropped without a refit: window and estimate stay bit for bit, and after 60
+    random torques and 40 transitions at rest the estimate is the one that refits every
+    update gives, with fewer refits."""
+    context = {"m": 1.4, "l": 0.6, "g": 10.0}
+    rest = np.array([-1.0, 0.0, 0.0])
+    runs = {}
+    for skip in (True, False):
+        est = estimate_after(pendulum_gp, context, 60, window=10, skip_uninformative=skip)
+        for _ in range(40):
+            batch = est._batch
+            before = (
+                batch.params.clone(),
+                batch.x.clone(),
+                batch.mask.clone(),
+                int(batch.refits[0]),
+            )
+            est.update(rest, np.zeros(1), rest)
+            if skip and int(batch.refits[0]) == before[3]:  # skipped
+                assert torch.equal(batch.params, before[0])
+                assert torch.equal(batch.x, before[1]) and torch.equal(batch.mask, before[2])
+        runs[skip] = (est.context, est.diagnostics)
+    assert runs[False][1]["refits"] == 100
+    assert runs[True][1]["refits"] < 80  # the skips happened
+    assert runs[True][1]["transitions"] == 100
+    for k in ("m", "l"):
+        assert runs[True][0][k] == pytest.approx(runs[False][0][k], rel=1e-3)
+
+
+def test_an_unconverged_estimate_is_refitted_even_for_an_uninformative_transition(pendulum_gp):
+    """Before the estimate settles every update refits: skipping there would freeze an early,
+    wrong estimate (a window of 3 fills after 3 transitions)."""
+    gp, transform = pendulum_gp
+    est = GPContextEstimator(
+        gp,
+        estimate=("m", "l"),
+        fixed={"g": 10.0},
+        window=3,
+        transform=transform,
+        training_context=NOMINAL,
+    )
+    est.reset(NOMINAL)
+    for i, (obs, action, nxt) in enumerate(
+        natural_transitions({"m": 1.4, "l": 0.6, "g": 10.0}, 8, 7)
+    ):
+        est.update(obs, action, nxt)
+        if float(est._batch.last_move[0]) > 1e-3:
+            assert est.diagnostics["refits"] == i + 1
+
+
+def test_information_bound_bounds_the_information(pendulum_gp):
+    """The GP-mean bound the estimator uses to skip refits without variances is above each
+    transition's information with its frozen variance, at contexts away from the truth, and
+    within a factor of a few of it (else it would decide nothing)."""
+    est = estimate_after(pendulum_gp, {"m": 1.4, "l": 0.6, "g": 10.0}, 30, window=30)
+    lik, batch = est.likelihood, est._batch
+    x, delta, log_prior = batch.x[:, :30], batch.delta[:, :30], batch.log_prior
+    for shift in (-0.4, 0.0, 0.3):
+        params = batch.params.clone()
+        params[:, :2] += shift
+        params[:, 2:] -= 2.0  # a small model error: the variance's share is largest
+        frozen = lik.gp_variance(params, x, log_prior)
+        info = lik.data_score(
+            params, x, delta, torch.ones(1, 30, dtype=torch.float64), log_prior, frozen
+        )[3]
+        bound = lik.information_bound(params, x, delta, log_prior)
+        assert bool((bound >= info).all())
+        assert float((bound / info).median()) < 5.0

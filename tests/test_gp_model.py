@@ -316,3 +316,27 @@ def test_predictive_input_gradients_match_autograd(sparse: bool) -> None:
         assert float((jac.abs().sum(2) - diagonal.abs()).max()) < 1e-12
         # autograd also differentiates the kernel's data-dependent centre: rounding apart
         torch.testing.assert_close(got, diagonal, rtol=1e-7, atol=1e-10)
+
+
+@pytest.mark.parametrize("sparse", [False, True])
+def test_predictive_mean_with_input_gradients_is_the_full_predictions_mean(sparse: bool) -> None:
+    """The estimator's fused mean-and-Jacobian kernel (one product for the log kernel, one for
+    the mean and the Jacobian's sum) gives the mean and mean Jacobian of
+    :func:`predictive_with_input_gradients` to rounding, at a fixed kernel centre."""
+    from pi_pilco.gp.posterior import (
+        predictive_mean_with_input_gradients,
+        predictive_with_input_gradients,
+    )
+
+    x, y, _ = _data(300 if sparse else 60, d=3, e=2, seed=8)
+    model = GPDynamicsModel(3, 2, sparse_threshold=200, num_inducing=40)
+    model.fit(x, y, iterations=20)
+    mp = model.moment_params()
+    xs = _data(50, d=3, e=2, seed=9)[0] * 1.5
+    centre = mp.X.mean(0)
+    mean, _, d_mean, _ = predictive_with_input_gradients(mp, xs, centre)
+    got_mean, got_d_mean = predictive_mean_with_input_gradients(mp, xs, centre)
+    scale = float(mp.beta.abs().sum(-1).max())  # the size of the cancelling sum k·β
+    torch.testing.assert_close(got_mean, mean, rtol=0, atol=1e-12 * scale)
+    torch.testing.assert_close(got_d_mean, d_mean, rtol=0, atol=1e-11 * scale)
+    assert float(mean.abs().max()) > 1e-3  # not a comparison of zeros

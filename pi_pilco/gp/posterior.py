@@ -171,14 +171,31 @@ def predictive_mean_with_input_gradients(
     """The posterior mean ``(E, m)`` and its Jacobian in the inputs ``(E, m, D)`` alone: a
     cost of ``n`` per test point instead of the variance's ``n²``.
 
+    The ``(E, m, n)`` kernel is the costly part, so it is built in as few passes over memory as
+    possible: its log as one matrix product of inputs augmented with their squared norms, then
+    an in-place exponential; the mean and ``Σ_n β_n k_n X_n`` (the Jacobian's sum) come from
+    one more product, with ``[β, β ⊙ X]``. Unlike :func:`se_kernel` the squared distance is not
+    clamped at zero: rounding may put a kernel value a relative 1e-15 above ``α²``, which no
+    mean notices, and the clamp would cost a fifth of the time.
+
     :param mp: a GP's posterior.
     :param x: test inputs ``(m, D)``.
     :param centre: the kernel's centre (see :func:`se_kernel`).
     """
-    k = se_kernel(x, mp.X, mp.lengthscales, mp.signal_variance, centre)
-    mean = (k @ mp.beta[:, :, None])[..., 0]
-    kb = k * mp.beta[:, None, :]
-    d_mean = -(kb.sum(-1, keepdim=True) * x - kb @ mp.X) * mp.lengthscales.pow(-2)[:, None, :]
+    centre = x.mean(0) if centre is None else centre
+    ls, log_sv = mp.lengthscales[:, None, :], mp.signal_variance.log()[:, None, None]
+    a = (x - centre) / ls  # (E, m, D)
+    b = (mp.X - centre) / ls  # (E, n, D)
+    ones_a = torch.ones_like(a[..., :1])
+    ones_b = torch.ones_like(b[..., :1])
+    # log k = log α² - ½|a|² - ½|b|² + a·b, one product of [a, 1, log α² - ½|a|²] and [b, -½|b|², 1]
+    a_aug = torch.cat([a, ones_a, log_sv - 0.5 * a.pow(2).sum(-1, keepdim=True)], -1)
+    b_aug = torch.cat([b, -0.5 * b.pow(2).sum(-1, keepdim=True), ones_b], -1)
+    k = torch.bmm(a_aug, b_aug.mT).exp_()
+    weights = torch.cat([mp.beta[:, :, None], mp.beta[:, :, None] * mp.X], -1)  # (E, n, 1 + D)
+    out = torch.bmm(k, weights)
+    mean = out[..., 0]
+    d_mean = -(mean[..., None] * x - out[..., 1:]) * mp.lengthscales.pow(-2)[:, None, :]
     return mean, d_mean
 
 
