@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks._io import encode_array, write_json_atomic
-from benchmarks.cells import Cell, cell_config
+from benchmarks.cells import Cell, cell_config, estimates_context
 from benchmarks.locks import cell_lock
 from benchmarks.registry import ConfigError
 from benchmarks.study import refuse_other_config
@@ -24,7 +24,9 @@ __all__ = [
 ]
 
 
-def cell_context_estimator(cell: Cell, folder: Path, interval: int) -> Any:
+def cell_context_estimator(
+    cell: Cell, folder: Path, interval: int, settings: dict[str, Any] | None = None
+) -> Any:
     """The online context estimator of a Π cell: on a Π-PILCO cell its own GP; on an SB3 Π
     cell a GP fitted on three random-action episodes at the nominal context. It estimates the
     pole's mass and length and holds the rest at the nominal context.
@@ -32,6 +34,8 @@ def cell_context_estimator(cell: Cell, folder: Path, interval: int) -> Any:
     :param cell: a Π cell.
     :param folder: its folder.
     :param interval: the policy's control interval (the estimator's transition length).
+    :param settings: keyword arguments of :class:`pi_pilco.GPContextEstimator` (default
+        :data:`ESTIMATOR_SETTINGS`).
     """
     import gymnasium as gym
 
@@ -39,11 +43,12 @@ def cell_context_estimator(cell: Cell, folder: Path, interval: int) -> Any:
     from benchmarks.registry import POLE_KEYS
     from pi_pilco import GPContextEstimator, PiPILCO, collect_pi_transitions, fit_pi_dynamics
 
+    settings = ESTIMATOR_SETTINGS if settings is None else settings
     env = pi_mdp.PiMDPWrapper(gym.make(cell.env_id))
     names = POLE_KEYS[cell.env_id]
     if cell.algo == "pilco":
         model = PiPILCO.load(folder / "model.zip", env=env)
-        return GPContextEstimator(model, estimate=names, **ESTIMATOR_SETTINGS)
+        return GPContextEstimator(model, estimate=names, **settings)
     inputs, targets = collect_pi_transitions(env, n_episodes=3, steps=100, seed=0)
     return GPContextEstimator(
         fit_pi_dynamics(inputs, targets),
@@ -51,7 +56,7 @@ def cell_context_estimator(cell: Cell, folder: Path, interval: int) -> Any:
         transform=env.transform,
         training_context=env.unwrapped.get_context(),  # type: ignore[attr-defined]
         transition_steps=interval,
-        **ESTIMATOR_SETTINGS,
+        **settings,
     )
 
 
@@ -121,9 +126,9 @@ def _load_sb3_cell(cell: Cell, folder: Path, env: Any) -> Any:
         ) from err
 
 
-#: the online context estimator of ``pi-bench evaluate --context estimated`` (two Fisher steps,
-#: as the committed study files were made; each file records these)
-ESTIMATOR_SETTINGS: dict[str, Any] = {"window": 20, "iterations": 2}
+#: the online context estimator of ``pi-bench evaluate --context estimated`` (each file records
+#: these)
+ESTIMATOR_SETTINGS: dict[str, Any] = {"window": 20, "iterations": 1}
 
 
 def evaluate_cell(
@@ -201,7 +206,16 @@ def evaluate_cell(
             record["estimator"] = {
                 "estimate": list(estimator.estimate),
                 "fixed_at_nominal": [n for n in res.context_names if n not in estimator.estimate],
-                **ESTIMATOR_SETTINGS,
+                **{
+                    k: getattr(estimator, k)
+                    for k in (
+                        "window",
+                        "iterations",
+                        "keep",
+                        "frozen_variance",
+                        "skip_uninformative",
+                    )
+                },
             }
             record["context_names"] = res.context_names
             record["estimates"] = {str(k): encode_array(v) for k, v in res.estimates.items()}
@@ -239,4 +253,6 @@ def _run_cell(cell: Cell, study: dict[str, Any], root: str) -> str:
 
         train_sb3(cell.algo, cell.env_id, cell.variant, cell.seed, cfg, folder)
     evaluate_cell(cell, folder, study)
+    if estimates_context(cell, study):
+        evaluate_cell(cell, folder, study, context="estimated")
     return cell.key

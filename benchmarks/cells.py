@@ -59,8 +59,17 @@ def cell_config(cell: Cell, study: dict[str, Any]) -> dict[str, Any]:
     return cfg
 
 
+def estimates_context(cell: Cell, study: dict[str, Any]) -> bool:
+    """Whether the study evaluates this cell with the context estimated online too (its
+    ``eval.estimated_context``, on Π cells)."""
+    return bool(study["eval"].get("estimated_context")) and cell.variant == "pi"
+
+
 def cell_done(cell: Cell, study: dict[str, Any], root: Path) -> bool:
-    """Whether a cell is trained and evaluated on every grid of the study."""
+    """Whether a cell is trained and evaluated on every grid of the study (a Π cell also with
+    the estimated context, when the study asks for it)."""
     folder = root / "cells" / cell.key
     names = ["train.json"] + [f"eval_{g}.json" for g in study["eval"]["grids"]]
+    if estimates_context(cell, study):
+        names += [f"estimated_{g}.json" for g in study["eval"]["grids"]]
     return all((folder / n).exists() for n in names)

@@ -169,6 +169,8 @@ def cmd_reproduce(args: argparse.Namespace) -> None:
 
     name = "quick" if args.quick else "paper"
     study = study_config(args.config or name)
+    if args.estimated_context:
+        study["eval"]["estimated_context"] = True
     label = Path(args.config).stem if args.config else name
     bad = [pair for pair in args.only if "=" not in pair]
     if bad:
@@ -360,6 +362,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--config", help="a study YAML instead of study_paper/study_quick")
     p.add_argument("--out", help="study folder (default runs/<paper|quick>)")
+    p.add_argument(
+        "--estimated-context",
+        action="store_true",
+        help="also evaluate every Π cell with the context estimated online from the nominal "
+        "prior (files estimated_<grid>.json; the study's eval.estimated_context)",
+    )
     p.add_argument("--workers", type=int, default=2, help="local worker processes")
     p.add_argument("--executor", default="local", choices=["local", "ray"])
     p.add_argument("--address", help="Ray cluster address (default: start a local instance)")

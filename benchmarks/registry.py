@@ -49,6 +49,9 @@ VARIANTS = {"pilco": ("natural", "pi"), **{algo: SB3_VARIANTS for algo in SB3_AL
 PILCO_SECTIONS = {"env", "model", "train", "eval"}
 STUDY_KEYS = {"systems", "algos", "eval", "overrides"}
 STUDY_EVAL_KEYS = {"n_episodes", "seed", "steps", "grids"}
+#: eval keys a study may add: ``estimated_context: true`` also evaluates every Π cell with the
+#: context estimated online (files ``estimated_<grid>.json``)
+STUDY_EVAL_OPTIONAL = {"estimated_context"}
 #: keys a config may set that its YAML file leaves out (absent: the default behaviour)
 OPTIONAL_KEYS = {"pilco_pendulum.train": {"stop_seed"}, "pilco_cartpole.train": {"stop_seed"}}
 
@@ -298,7 +301,7 @@ def _check_study(cfg: dict[str, Any], name: str) -> None:
             )
     if not isinstance(ev, dict):
         raise ConfigError(f"{name}: eval must be a mapping, got {ev!r}")
-    bad_eval = set(ev) - STUDY_EVAL_KEYS
+    bad_eval = set(ev) - STUDY_EVAL_KEYS - STUDY_EVAL_OPTIONAL
     if bad_eval:
         raise ConfigError(f"{name}: unknown eval key(s) {sorted(bad_eval)}")
     lacking = sorted(STUDY_EVAL_KEYS - set(ev))
@@ -309,6 +312,10 @@ def _check_study(cfg: dict[str, Any], name: str) -> None:
             raise ConfigError(f"{name}: eval.{key} must be a positive integer, got {ev[key]!r}")
     if not isinstance(ev["seed"], int) or isinstance(ev["seed"], bool) or ev["seed"] < 0:
         raise ConfigError(f"{name}: eval.seed must be an integer >= 0, got {ev['seed']!r}")
+    if not isinstance(ev.get("estimated_context", False), bool):
+        raise ConfigError(
+            f"{name}: eval.estimated_context must be true or false, got {ev['estimated_context']!r}"
+        )
     if not isinstance(ev["grids"], list):
         raise ConfigError(f"{name}: eval.grids must be a list, got {ev['grids']!r}")
     for grid in ev["grids"]:

@@ -101,8 +101,9 @@ def merge_studies(saved: dict[str, Any], new: dict[str, Any], where: str) -> dic
             f"{other!r} here; use another --out or delete the folder"
         )
 
-    old_eval = {k: v for k, v in saved["eval"].items() if k != "grids"}
-    new_eval = {k: v for k, v in new["eval"].items() if k != "grids"}
+    extent = ("grids", "estimated_context")  # what the study holds, not how it evaluates
+    old_eval = {k: v for k, v in saved["eval"].items() if k not in extent}
+    new_eval = {k: v for k, v in new["eval"].items() if k not in extent}
     for key in sorted(set(old_eval) | set(new_eval)):
         if old_eval.get(key) != new_eval.get(key):
             raise refuse(f"eval.{key}", old_eval.get(key), new_eval.get(key))
@@ -134,6 +135,8 @@ def merge_studies(saved: dict[str, Any], new: dict[str, Any], where: str) -> dic
         "eval": {**saved["eval"], "grids": union(saved["eval"]["grids"], new["eval"]["grids"])},
         "overrides": overrides,
     }
+    if saved["eval"].get("estimated_context") or new["eval"].get("estimated_context"):
+        merged["eval"]["estimated_context"] = True
     if new_pairs <= old_pairs and merged == saved:
         return saved  # nothing new: leave the marker as it is
     # the (algorithm, system) pairs really run here, not the product of the two lists

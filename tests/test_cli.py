@@ -481,10 +481,35 @@ def test_evaluate_with_an_estimated_context_keeps_the_estimates(tmp_path):
         )
 
 
+def test_reproduce_with_the_estimated_context_option(tmp_path):
+    """--estimated-context also evaluates the Π cells with the context estimated online, never
+    the natural ones; a study folder evaluated without it takes it later (resume: only the
+    missing files are made) and keeps it in study.json."""
+    path = tiny_study(tmp_path, grids=("length",))
+    root = tmp_path / "study"
+    main(["reproduce", "--config", str(path), "--out", str(root), "--workers", "1"])
+    pi, natural = (root / "cells" / f"pendulum-pilco-{v}-seed0" for v in ("pi", "natural"))
+    assert not (pi / "estimated_length.json").exists()
+    stamp = (pi / "eval_length.json").stat().st_mtime_ns
+    args = ["reproduce", "--config", str(path), "--out", str(root), "--workers", "1"]
+    main([*args, "--estimated-context"])
+    record = json.loads((pi / "estimated_length.json").read_text())
+    assert record["meta"]["context"] == "estimated"
+    assert record["estimator"]["skip_uninformative"] is True
+    assert not (natural / "estimated_length.json").exists()
+    assert (pi / "eval_length.json").stat().st_mtime_ns == stamp  # not evaluated again
+    assert json.loads((root / "study.json").read_text())["eval"]["estimated_context"] is True
+    main(args)  # without the option: the folder's study keeps it, nothing to do
+
+
 @pytest.mark.parametrize(
     ("edit", "message"),
     [
         (lambda s: s["eval"].update(grids=["masslength"]), r"unknown grid 'masslength'"),
+        (
+            lambda s: s["eval"].update(estimated_context="yes"),
+            r"eval.estimated_context must be true or false, got 'yes'",
+        ),
         (lambda s: s["eval"].update(n_episodes=0), r"eval.n_episodes must be a positive"),
         (lambda s: s["eval"].update(steps=-1), r"eval.steps must be a positive"),
         (lambda s: s.pop("eval"), r"missing key\(s\) \['eval'\]"),
