@@ -8,7 +8,7 @@ measured context, and both episodes' last states are judged by the strict criter
 single episode per context: an indication, not the 100-episode evaluation of pi-bench).
 
 Usage: ``python -m benchmarks.bench_context_estimation [--model cell/model.zip] [--grid 11]
-[--window 20] [--iterations 2] [--out benchmarks/results/context_estimation.json]``
+[--window 20] [--iterations 1] [--out benchmarks/results/context_estimation.json]``
 """
 
 from __future__ import annotations
@@ -82,9 +82,8 @@ def main() -> None:
     parser.add_argument(
         "--iterations",
         type=int,
-        default=2,
-        help="Fisher steps per update (2: the committed context_estimation.json; the "
-        "estimator's default is 1)",
+        default=1,
+        help="Fisher steps per update (the estimator's default)",
     )
     parser.add_argument("--out", default="benchmarks/results/context_estimation.json")
     args = parser.parse_args()
