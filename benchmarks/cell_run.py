@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks._io import encode_array, write_json_atomic
-from benchmarks.cells import Cell, cell_config, estimates_context
+from benchmarks.cells import Cell, cell_config, cell_grids, estimates_context
 from benchmarks.locks import cell_lock
 from benchmarks.registry import ConfigError
 from benchmarks.study import refuse_other_config
@@ -158,7 +158,7 @@ def evaluate_cell(
     policy = None
     estimator = None
     prefix = "eval" if context == "measured" else "estimated"
-    for grid_name in ev["grids"]:
+    for grid_name in cell_grids(cell, study):
         path = folder / f"{prefix}_{grid_name}.json"
         if path.exists():
             record = json.loads(path.read_text())
@@ -188,6 +188,7 @@ def evaluate_cell(
             control_interval=interval,
             transform=transform,
             context_estimator=estimator,
+            env_options=grid.env_options,
         )
         record = {
             "cell": asdict(cell),

@@ -59,6 +59,14 @@ def cell_config(cell: Cell, study: dict[str, Any]) -> dict[str, Any]:
     return cfg
 
 
+def cell_grids(cell: Cell, study: dict[str, Any]) -> list[str]:
+    """The study's grids that exist for the cell's env (a fixed pole radius: the cart-pole
+    only)."""
+    from benchmarks.grids import grid_applies
+
+    return [g for g in study["eval"]["grids"] if grid_applies(cell.env_id, g)]
+
+
 def estimates_context(cell: Cell, study: dict[str, Any]) -> bool:
     """Whether the study evaluates this cell with the context estimated online too (its
     ``eval.estimated_context``, on Π cells)."""
@@ -69,7 +77,8 @@ def cell_done(cell: Cell, study: dict[str, Any], root: Path) -> bool:
     """Whether a cell is trained and evaluated on every grid of the study (a Π cell also with
     the estimated context, when the study asks for it)."""
     folder = root / "cells" / cell.key
-    names = ["train.json"] + [f"eval_{g}.json" for g in study["eval"]["grids"]]
+    grids = cell_grids(cell, study)
+    names = ["train.json"] + [f"eval_{g}.json" for g in grids]
     if estimates_context(cell, study):
-        names += [f"estimated_{g}.json" for g in study["eval"]["grids"]]
+        names += [f"estimated_{g}.json" for g in grids]
     return all((folder / n).exists() for n in names)

@@ -113,6 +113,15 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
         raise ConfigError(f"{folder} holds no trained run (no train.json)")
     record = json.loads(train.read_text())
     system = next(k for k, v in SYSTEMS.items() if v == record["env_id"])
+    from benchmarks.grids import GRID_ENV_OPTIONS, grid_applies
+
+    foreign = [g for g in args.grids if not grid_applies(record["env_id"], g)]
+    if foreign:
+        raise ConfigError(
+            f"--grids {' '.join(foreign)}: "
+            + "; ".join(f"{g} applies to {sorted(GRID_ENV_OPTIONS[g])} only" for g in foreign)
+            + f", not to {folder} ({record['env_id']})"
+        )
     cell = Cell(system, record["algo"], record["variant"], int(record["seed"]))
     ev = {"n_episodes": args.episodes, "seed": args.seed, "steps": 200}
     marker = folder.parent.parent / "study.json"
@@ -275,7 +284,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True)
     fmt = argparse.ArgumentDefaultsHelpFormatter
-    grids = ["mass_length", "length", "mass"]
+    grids = ["mass_length", "length", "mass"]  # the study's
+    all_grids = [*grids, "length_fixed_radius"]  # benchmarks.grids.GRIDS (without importing it)
 
     p = sub.add_parser(
         "train", help="train one algorithm on one env with one seed", formatter_class=fmt
@@ -305,7 +315,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="evaluation episodes per context of the folder's protocol (train does not "
         "evaluate; a later evaluate uses this)",
     )
-    p.add_argument("--grids", nargs="*", default=grids, choices=grids, help="grids of the study")
+    p.add_argument(
+        "--grids", nargs="*", default=grids, choices=all_grids, help="grids of the study"
+    )
     p.add_argument("--out", default="runs", help="study folder")
     p.set_defaults(func=cmd_train)
 
@@ -313,7 +325,14 @@ def build_parser() -> argparse.ArgumentParser:
         "evaluate", help="evaluate a trained run over context grids", formatter_class=fmt
     )
     p.add_argument("run", help="a run folder (holding train.json and model.zip)")
-    p.add_argument("--grids", nargs="+", default=grids, choices=grids, help="grids to evaluate")
+    p.add_argument(
+        "--grids",
+        nargs="+",
+        default=grids,
+        choices=all_grids,
+        help="grids to evaluate (length_fixed_radius: the cart-pole's length sweep with the "
+        "pole radius held at 0.045 m)",
+    )
     p.add_argument("--episodes", type=int, default=100, help="episodes per context")
     p.add_argument("--seed", type=int, default=12345, help="seed of the initial states")
     p.add_argument(

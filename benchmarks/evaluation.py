@@ -130,6 +130,7 @@ def evaluate(
     transform: PiTransform | None = None,
     init_std: float = 0.1,
     context_estimator: Any = None,
+    env_options: Mapping[str, Any] | None = None,
 ) -> EvalResult:
     """Run ``n_episodes`` episodes at each context with fixed initial states.
 
@@ -146,6 +147,8 @@ def evaluate(
         policy only): an object with ``start(priors)``, ``step(batch, obs, action, next_obs)``
         and ``context_rows(batch)``, as :class:`pi_pilco.GPContextEstimator`; its transitions
         are the held actions (its ``transition_steps`` must equal ``control_interval``).
+    :param env_options: keyword arguments of the env besides the context (a grid's
+        :attr:`~benchmarks.grids.Grid.env_options`, e.g. a fixed ``pole_radius``).
     """
     if env_id not in SIMULATORS:
         raise ValueError(f"no batched simulator for env {env_id!r}; known: {sorted(SIMULATORS)}")
@@ -162,7 +165,7 @@ def evaluate(
                 f"the estimator's transition_steps ({steps_per_transition}) must equal the "
                 f"policy's control_interval ({control_interval})"
             )
-    sim: BatchSimulator = SIMULATORS[env_id](contexts, n_episodes, seed)
+    sim: BatchSimulator = SIMULATORS[env_id](contexts, n_episodes, seed, env_options)
     sim.reset(init_std)
     shape = (sim.n_contexts, n_episodes)
     names = list(transform.context_names) if transform is not None else []
@@ -231,6 +234,7 @@ def evaluate(
             "control_interval": control_interval,
             "pi_policy": transform is not None,
             "context": "measured" if context_estimator is None else "estimated",
+            **({"env_options": dict(env_options)} if env_options else {}),
         },
         estimates=estimates,
         context_names=names if estimates else [],

@@ -104,6 +104,43 @@ def control_area(agg: dict[Group, dict[str, Any]], system: str) -> Any:
     return fig
 
 
+def radius_sweep(agg: dict[Group, dict[str, Any]], system: str) -> Any:
+    """Strict success along the pole-length sweep with the pole's radius scaled with its
+    length (solid) and held at 0.045 m (dashed), mean over seeds; None without such data."""
+    pairs = [
+        (group, entry)
+        for group, entry in sorted(agg.items())
+        if group[0] == system and "length" in entry and "length_fixed_radius" in entry
+    ]
+    if not pairs:
+        return None
+    fig, ax = plt.subplots(figsize=(5.5, 3.4))
+    for (_, algo, variant), entry in pairs:
+        scaled, fixed = entry["length"], entry["length_fixed_radius"]
+        line = ax.plot(
+            scaled["length_multipliers"],
+            scaled["strict_mean"],
+            lw=1.6,
+            label=f"{_label(algo, variant)} ({scaled['n_seeds']} seeds)",
+        )[0]
+        ax.plot(
+            fixed["length_multipliers"],
+            fixed["strict_mean"],
+            ls="--",
+            lw=1.4,
+            color=line.get_color(),
+        )
+    ax.plot([], [], "k-", label="radius ∝ length")
+    ax.plot([], [], "k--", label="radius 0.045 m")
+    ax.set_xlabel("pole length multiplier")
+    ax.set_ylabel("strict success rate")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(f"{system}: the pole's radius scaled or fixed", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
 def equivariance_data(
     groups: dict[Group, dict[int, dict[str, Any]]], system: str
 ) -> dict[str, Any] | None:
@@ -297,6 +334,7 @@ def all_figures(
             figs[f"heatmaps_{system}"] = heatmaps(agg, system)
             figs[f"control_area_{system}"] = control_area(agg, system)
             figs[f"learning_curves_{system}"] = learning_curves(groups, system)
+            figs[f"radius_{system}"] = radius_sweep(agg, system)  # None: no fixed-radius sweep
         for (kind, name), oracle in oracles.items():
             if name == system:
                 figs[f"{kind}_{system}"] = oracle_heatmap(oracle, system, kind)

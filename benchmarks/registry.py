@@ -268,7 +268,7 @@ def _positive_int(value: Any) -> bool:
 def _check_study(cfg: dict[str, Any], name: str) -> None:
     """Every field a sweep reads, present and valid: a bad grid name or episode count must
     fail here, not after an hour of training."""
-    from benchmarks.grids import GRIDS, make_grid
+    from benchmarks.grids import GRIDS, grid_applies, make_grid
 
     missing = [k for k in ("systems", "algos", "eval") if k not in cfg]
     if missing:
@@ -320,7 +320,12 @@ def _check_study(cfg: dict[str, Any], name: str) -> None:
         raise ConfigError(f"{name}: eval.grids must be a list, got {ev['grids']!r}")
     for grid in ev["grids"]:
         check_choice("grid", grid, GRIDS, f"{name}: eval.grids")
-        for system in systems:
+        applies = [s for s in systems if s in SYSTEMS and grid_applies(SYSTEMS[s], grid)]
+        if not applies:
+            raise ConfigError(
+                f"{name}: eval.grids {grid!r} applies to none of the study's systems {systems}"
+            )
+        for system in applies:
             try:  # the grid's contexts must lie in the env's valid range
                 make_grid(SYSTEMS[system], grid)
             except ValueError as err:

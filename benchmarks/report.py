@@ -21,6 +21,7 @@ from benchmarks._io import (
     write_json_atomic,
     write_text_atomic,
 )
+from benchmarks.grids import GRIDS, grid_applies
 from benchmarks.locks import exclusive_lock
 from benchmarks.metrics import bootstrap_ci, controllable_area, controllable_area_curve
 from benchmarks.registry import SYSTEMS as SYSTEM_NAMES
@@ -38,6 +39,7 @@ _FIGURE_PATTERNS = (
     "equivariance_*.json",
     "oracle_*.png",
     "estimation_*.png",
+    "radius_*.png",
     "estimation_*.json",
 )
 
@@ -65,9 +67,12 @@ def load_cells(
                 p.stem.removeprefix("eval_"): json.loads(p.read_text())
                 for p in folder.glob("eval_*.json")
             }
-            if not evals or not wanted <= set(evals):
+            if not evals:
                 continue
             cell = next(iter(evals.values()))["cell"]
+            env_id = SYSTEM_NAMES.get(cell["system"], "")
+            if not {g for g in wanted if grid_applies(env_id, g)} <= set(evals):
+                continue
             train = json.loads(train_path.read_text())
             if check_models and cell["algo"] == "pilco":
                 _check_pilco_model(folder / "model.zip")  # the figures load it
@@ -135,7 +140,7 @@ def aggregate(groups: dict[Group, dict[int, dict[str, Any]]]) -> dict[Group, dic
     out: dict[Group, dict[str, Any]] = {}
     for group, seeds in sorted(groups.items()):
         entry: dict[str, Any] = {"seeds": sorted(seeds)}
-        for grid in ("mass_length", "length", "mass"):
+        for grid in GRIDS:
             per = [_per_seed(seeds[s][grid]) for s in sorted(seeds) if grid in seeds[s]]
             if not per:
                 continue
@@ -150,6 +155,7 @@ def aggregate(groups: dict[Group, dict[int, dict[str, Any]]]) -> dict[Group, dic
                 "curves": np.array([p["curve"] for p in per]),
                 "s09": bootstrap_ci([p["s09"] for p in per]),
                 "frac_strict": bootstrap_ci([p["frac_strict"] for p in per]),
+                "strict_area": bootstrap_ci([float(np.mean(p["strict"])) for p in per]),
                 "r_train": bootstrap_ci([p["r_train"] for p in per]),
                 "gap": bootstrap_ci([p["gap"] for p in per]),
                 "n_seeds": len(per),
@@ -191,6 +197,30 @@ def headline_rows(agg: dict[Group, dict[str, Any]]) -> list[dict[str, Any]]:
                 "strict>=0.9": _fmt(g["frac_strict"], g["n_seeds"]),
                 "R(c_train)": _fmt(g["r_train"], g["n_seeds"], 1),
                 "mean GenGap": _fmt(g["gap"], g["n_seeds"], 1),
+            }
+        )
+    return rows
+
+
+def radius_rows(agg: dict[Group, dict[str, Any]]) -> list[dict[str, Any]]:
+    """The robustness rows of the cart-pole's pole radius: strict success along the length
+    sweep with the radius scaled with the length (the env's default) and held at 0.045 m."""
+    rows = []
+    for (system, algo, variant), entry in agg.items():
+        scaled, fixed = entry.get("length"), entry.get("length_fixed_radius")
+        if scaled is None or fixed is None:
+            continue
+        half = int(np.argmin(np.abs(np.asarray(scaled["length_multipliers"]) - 0.5)))
+        rows.append(
+            {
+                "system": system,
+                "algo": algo,
+                "variant": variant,
+                "seeds": fixed["n_seeds"],
+                "strict, radius ∝ length": _fmt(scaled["strict_area"], scaled["n_seeds"]),
+                "strict, radius 0.045 m": _fmt(fixed["strict_area"], fixed["n_seeds"]),
+                "at length × 0.5: ∝ / fixed": f"{scaled['strict_mean'][half]:.2f} / "
+                f"{fixed['strict_mean'][half]:.2f}",
             }
         )
     return rows
@@ -328,6 +358,19 @@ def _write_report(root: Path, report: Path, command: str, figures: bool) -> Path
         _markdown_table(pilco_rows),
         "",
     ]
+    radius = radius_rows(agg)
+    if radius:
+        text += [
+            "## Robustness: the cart-pole pole's radius",
+            "",
+            "Mean strict success over the 21-point pole-length sweep with the pole's radius "
+            "scaled with its length (the env's default: geometric similarity, which keeps the "
+            "Π-dynamics exact) and held at 0.045 m (realworldrl_suite's convention, under "
+            "which a shorter pole is relatively thicker and Φ_Π is no longer exact).",
+            "",
+            _markdown_table(radius),
+            "",
+        ]
     if oracles:
         text += [
             "## Oracle: PILCO trained at each context",

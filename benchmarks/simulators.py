@@ -10,7 +10,7 @@ step, outside Python.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import mujoco
 import numpy as np
@@ -37,13 +37,19 @@ class BatchSimulator:
     action_high: ClassVar[np.ndarray]
 
     def __init__(
-        self, contexts: Sequence[Mapping[str, float]], n_episodes: int, seed: int = 0
+        self,
+        contexts: Sequence[Mapping[str, float]],
+        n_episodes: int,
+        seed: int = 0,
+        env_options: Mapping[str, Any] | None = None,
     ) -> None:
         if n_episodes < 1 or not contexts:
             raise ValueError(f"need >= 1 context and episode, got {len(contexts)}, {n_episodes}")
+        #: keyword arguments of the env besides the context (e.g. ``pole_radius``)
+        self.env_options = dict(env_options or {})
         full = []
         for c in contexts:
-            env = self.env_class(context=dict(c))  # validates names and ranges
+            env = self.env_class(context=dict(c), **self.env_options)  # validates them
             full.append(env.get_context())
         self.contexts = full
         self.n_contexts, self.n_episodes = len(full), n_episodes
@@ -55,7 +61,9 @@ class BatchSimulator:
         )
         self.seed = seed
         self._weights = np.repeat(
-            np.stack([self.env_class(context=c).reward_weight for c in full]), n_episodes, axis=0
+            np.stack([self.env_class(context=c, **self.env_options).reward_weight for c in full]),
+            n_episodes,
+            axis=0,
         )
         self._target = self.env_class().reward_target
 
@@ -123,10 +131,14 @@ class BatchCartpole(BatchSimulator):
     action_low, action_high = np.array([-MAX_FORCE]), np.array([MAX_FORCE])
 
     def __init__(
-        self, contexts: Sequence[Mapping[str, float]], n_episodes: int, seed: int = 0
+        self,
+        contexts: Sequence[Mapping[str, float]],
+        n_episodes: int,
+        seed: int = 0,
+        env_options: Mapping[str, Any] | None = None,
     ) -> None:
-        super().__init__(contexts, n_episodes, seed)
-        envs = [ContextualCartpoleEnv(context=c) for c in self.contexts]
+        super().__init__(contexts, n_episodes, seed, env_options)
+        envs = [ContextualCartpoleEnv(context=c, **self.env_options) for c in self.contexts]
         self._models = [env.model for env in envs for _ in range(n_episodes)]
         self._gear = float(envs[0].model.actuator_gear[0, 0])
         self._n_substeps = round(self.dt / envs[0].model.opt.timestep)

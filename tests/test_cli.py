@@ -652,3 +652,55 @@ def test_a_bad_stop_seed_is_named(tmp_path):
         main(["train", "--algo", "pilco", "--env", "pendulum", "--set", "train.stop_seed=-1",
               "--out", str(tmp_path / "o")])  # fmt: skip
     assert not (tmp_path / "o").exists()
+
+
+def test_the_fixed_radius_sweep_runs_on_the_cartpole_only_and_is_reported(tmp_path):
+    """A study grid that exists for one system (the cart-pole's length sweep with the pole's
+    radius held at 0.045 m) is evaluated there, skipped on the pendulum without dropping its
+    cells from the report, and reported as the radius robustness row and figure."""
+    tiny_cartpole = {**TINY_PILCO, "model": {**TINY_PILCO["model"], "episode_steps": 10}}
+    study = {
+        "systems": ["pendulum", "cartpole"],
+        "algos": {"pilco": {"variants": ["pi"], "seeds": [0]}},
+        "eval": {
+            "n_episodes": 2,
+            "seed": 1,
+            "steps": 10,
+            "grids": ["length", "length_fixed_radius"],
+        },
+        "overrides": {"pilco": {"pendulum": TINY_PILCO, "cartpole": tiny_cartpole}},
+    }
+    path = tmp_path / "study.yaml"
+    path.write_text(yaml.safe_dump(study))
+    root = tmp_path / "study"
+    main(["reproduce", "--config", str(path), "--out", str(root), "--workers", "1"])
+    cartpole = root / "cells" / "cartpole-pilco-pi-seed0"
+    pendulum = root / "cells" / "pendulum-pilco-pi-seed0"
+    record = json.loads((cartpole / "eval_length_fixed_radius.json").read_text())
+    assert record["meta"]["env_options"] == {"pole_radius": 0.045}
+    assert "env_options" not in json.loads((cartpole / "eval_length.json").read_text())["meta"]
+    assert not (pendulum / "eval_length_fixed_radius.json").exists()
+    summary = (root / "report" / "summary.md").read_text()
+    assert "| pendulum | pi | 0 |" in summary  # the pendulum cell is not dropped
+    assert "## Robustness: the cart-pole pole's radius" in summary
+    assert (root / "report" / "radius_cartpole.png").exists()
+    assert not (root / "report" / "radius_pendulum.png").exists()
+    with pytest.raises(SystemExit, match=r"length_fixed_radius applies to .*CartpoleSwingup"):
+        main(["evaluate", str(pendulum), "--grids", "length_fixed_radius"])
+    study["systems"] = ["pendulum"]
+    path.write_text(yaml.safe_dump(study))
+    with pytest.raises(SystemExit, match=r"'length_fixed_radius' applies to none of the study"):
+        main(["reproduce", "--config", str(path), "--out", str(tmp_path / "other")])
+
+
+def test_the_cli_offers_every_grid():
+    """pi-bench's --grids choices (listed without importing the simulators) are the grids."""
+    import argparse
+
+    from benchmarks.cli import build_parser
+    from benchmarks.grids import GRIDS
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    for command in ("train", "evaluate"):
+        grids = next(a for a in sub.choices[command]._actions if a.dest == "grids")
+        assert list(grids.choices) == list(GRIDS)

@@ -138,3 +138,32 @@ def test_the_batched_reward_is_the_envs_reward_row_by_row():
         env = gym.make("pi_mdp/CartpoleSwingup-v0", context=sim.contexts[row // 3]).unwrapped
         assert rewards[row] == env.reward_from_observation(obs[row])
         assert rewards[row] == saturating_reward(obs[row], env.reward_target, env.reward_weight)
+
+
+def test_the_fixed_radius_grid_simulates_the_env_with_that_radius():
+    """The cart-pole's length_fixed_radius grid carries pole_radius=0.045 to the batched
+    simulator: row by row the same steps as the single env with that radius, and other
+    steps than the default env's at a short pole. The pendulum has no such grid."""
+    from benchmarks.grids import make_grid
+
+    grid = make_grid("pi_mdp/CartpoleSwingup-v0", "length_fixed_radius")
+    assert grid.env_options == {"pole_radius": 0.045} and grid.shape == (21,)
+    assert make_grid("pi_mdp/CartpoleSwingup-v0", "length").env_options == {}
+    short = [c for c in grid.contexts if c["pole_length"] == pytest.approx(0.5)]
+    runs = {}
+    for options in ({}, grid.env_options):
+        sim = BatchCartpole(short, n_episodes=1, seed=3, env_options=options)
+        sim.reset()
+        env = gym.make("pi_mdp/CartpoleSwingup-v0", context=short[0], **options).unwrapped
+        env.reset(seed=0)
+        qpos, qvel = sim._qpos_qvel()
+        env.set_state(qpos[0], qvel[0])
+        for t in range(40):
+            action = np.array([[8.0 * np.sin(0.4 * t)]])
+            sim.step(action)
+            obs, *_ = env.step(action[0].astype(np.float32))
+            np.testing.assert_allclose(sim.observe()[0], obs, atol=2e-5)
+        runs[bool(options)] = sim.observe()[0]
+    assert np.abs(runs[True] - runs[False]).max() > 1e-3
+    with pytest.raises(ValueError, match=r"'length_fixed_radius' applies to .*CartpoleSwingup"):
+        make_grid("pi_mdp/Pendulum-v0", "length_fixed_radius")
