@@ -160,8 +160,20 @@ def aggregate(groups: dict[Group, dict[int, dict[str, Any]]]) -> dict[Group, dic
                 "gap": bootstrap_ci([p["gap"] for p in per]),
                 "n_seeds": len(per),
                 "n_solved_nominal": int(sum(p["solved_nominal"] for p in per)),
+                # the same figures over the seeds that solved their training context: a seed
+                # that fails there averages a policy that fails everywhere into the row
+                "solved": _solved_only([p for p in per if p["solved_nominal"]]),
             }
         out[group] = entry
+    return out
+
+
+def _solved_only(per: list[dict[str, Any]]) -> dict[str, Any]:
+    """The headline figures' means and intervals over the given (solved) seeds."""
+    out: dict[str, Any] = {"n_seeds": len(per)}
+    for key in ("s09", "frac_strict", "r_train", "gap"):
+        out[key] = bootstrap_ci([p[key] for p in per]) if per else None
+    out["strict_area"] = bootstrap_ci([float(np.mean(p["strict"])) for p in per]) if per else None
     return out
 
 
@@ -179,12 +191,36 @@ def _fmt(ci: tuple[float, float, float], n_seeds: int, digits: int = 2) -> str:
     return f"{mean:.{digits}f} ({n_seeds} seeds: {low:.{digits}f}–{high:.{digits}f})"
 
 
-def headline_rows(agg: dict[Group, dict[str, Any]]) -> list[dict[str, Any]]:
-    """The headline table: S(0.9) and the strict-success fraction on the 2-D grid."""
+def headline_rows(
+    agg: dict[Group, dict[str, Any]], solved_only: bool = False
+) -> list[dict[str, Any]]:
+    """The headline table: S(0.9) and the strict-success fraction on the 2-D grid.
+
+    :param solved_only: over the seeds that solved their training context only (groups with
+        none are left out).
+    """
     rows = []
     for (system, algo, variant), entry in agg.items():
         g = entry.get("mass_length")
         if g is None:
+            continue
+        if solved_only:
+            s = g["solved"]
+            if not s["n_seeds"]:
+                continue
+            n = s["n_seeds"]
+            rows.append(
+                {
+                    "system": system,
+                    "algo": algo,
+                    "variant": variant,
+                    "solved seeds": f"{n} of {g['n_seeds']}",
+                    "S(0.9)": _fmt(s["s09"], n),
+                    "strict>=0.9": _fmt(s["frac_strict"], n),
+                    "R(c_train)": _fmt(s["r_train"], n, 1),
+                    "mean GenGap": _fmt(s["gap"], n, 1),
+                }
+            )
             continue
         rows.append(
             {
@@ -221,9 +257,17 @@ def radius_rows(agg: dict[Group, dict[str, Any]]) -> list[dict[str, Any]]:
                 "strict, radius 0.045 m": _fmt(fixed["strict_area"], fixed["n_seeds"]),
                 "at length × 0.5: ∝ / fixed": f"{scaled['strict_mean'][half]:.2f} / "
                 f"{fixed['strict_mean'][half]:.2f}",
+                "solved seeds: ∝ / fixed": _solved_pair(scaled["solved"], fixed["solved"]),
             }
         )
     return rows
+
+
+def _solved_pair(scaled: dict[str, Any], fixed: dict[str, Any]) -> str:
+    """``"n: a / b"``, the mean strict success over the solved seeds of two sweeps."""
+    if not scaled["n_seeds"] or not fixed["n_seeds"]:
+        return "none solved"
+    return f"{scaled['n_seeds']}: {scaled['strict_area'][0]:.2f} / {fixed['strict_area'][0]:.2f}"
 
 
 def _markdown_table(rows: list[dict[str, Any]]) -> str:
@@ -352,6 +396,13 @@ def _write_report(root: Path, report: Path, command: str, figures: bool) -> Path
         "the solved column and R(c_train).",
         "",
         _markdown_table(rows),
+        "",
+        "### The same over the seeds that solved the training context",
+        "",
+        "Seeds whose strict success at the training context is below 0.9 left out (how many "
+        "are kept is in the first column): what a policy that learned its task transfers.",
+        "",
+        _markdown_table(headline_rows(agg, solved_only=True)),
         "",
         "## PILCO training at the nominal context",
         "",

@@ -157,6 +157,27 @@ def test_headline_rows_by_hand():
     assert row["S(0.9)"] == "0.78 (2 seeds: 0.56–1.00)"
 
 
+def test_headline_over_solved_seeds_leaves_the_failing_seed_out():
+    """The second headline table: the seed that fails its training context is left out and
+    the count of those kept is named; a group with no solved seed has no row."""
+    from benchmarks.report import aggregate, headline_rows
+
+    solved = _grid_record(
+        np.array([[100, 95, 0], [92, 100, 80], [0, 0, 90]]),
+        np.array([[1, 1, 0], [0, 1, 0], [0, 0, 1]]),
+    )
+    failed = _grid_record(np.full((3, 3), 0.5), np.zeros((3, 3)))
+    groups = {
+        ("pendulum", "pilco", "pi"): {0: {"mass_length": solved}, 1: {"mass_length": failed}},
+        ("pendulum", "pilco", "natural"): {0: {"mass_length": failed}},
+    }
+    (row,) = headline_rows(aggregate(groups), solved_only=True)
+    assert (row["variant"], row["solved seeds"]) == ("pi", "1 of 2")
+    assert row["S(0.9)"] == "0.56 (1 seed)"  # the solved seed's 5/9 alone, not (5/9 + 1)/2
+    assert row["strict>=0.9"] == "0.44 (1 seed)"
+    assert row["R(c_train)"] == "100.0 (1 seed)"
+
+
 def test_headline_intervals_need_three_seeds():
     from benchmarks.report import aggregate, headline_rows
 
