@@ -14,7 +14,7 @@ import numpy as np
 from benchmarks._io import decode_array
 from benchmarks.report import Group, success_rates
 
-__all__ = ["estimation_data", "estimation_figure", "scale_errors"]
+__all__ = ["estimation_data", "estimation_figure", "estimation_rows", "scale_errors"]
 
 #: env steps after which the estimation error is mapped
 ERROR_STEP = "20"
@@ -86,8 +86,14 @@ def estimation_data(
                 acc["measured"].append(success_rates(entry[grid])[0])
                 acc["estimated"].append(success_rates(record)[0])
                 acc["errors"].append(np.median(scale_errors(record), axis=1))
-    for g in out["grids"].values():
+    for grid_name, g in out["grids"].items():
         for algo, acc in g["groups"].items():
+            solved = [
+                i
+                for i, m in enumerate(acc["measured"])
+                if m[_nominal(g)] >= 0.9  # solved its training context (measured)
+            ]
+            baseline = _baseline(groups, system, algo, grid_name)
             g["groups"][algo] = {
                 "seeds": acc["seeds"],
                 "strict_measured": np.mean(acc["measured"], axis=0).tolist(),
@@ -99,8 +105,84 @@ def estimation_data(
                 "mean_strict_estimated": float(np.mean(acc["estimated"])),
                 "area_measured": float(np.mean([np.mean(m >= 0.9) for m in acc["measured"]])),
                 "area_estimated": float(np.mean([np.mean(e >= 0.9) for e in acc["estimated"]])),
+                # the same over the seeds that solved their training context
+                "solved_seeds": [acc["seeds"][i] for i in solved],
+                "mean_strict_measured_solved": _mean_of([acc["measured"][i] for i in solved]),
+                "mean_strict_estimated_solved": _mean_of([acc["estimated"][i] for i in solved]),
+                # the baseline that needs no context: natural PILCO, or the SB3 algorithm
+                # trained with context randomisation
+                **baseline,
             }
     return out if out["grids"] else None
+
+
+def _nominal(grid: dict[str, Any]) -> int:
+    mass = np.asarray(grid["mass_multipliers"])
+    length = np.asarray(grid["length_multipliers"])
+    return int(np.argmin(np.abs(mass - 1.0) + np.abs(length - 1.0)))
+
+
+def _mean_of(rates: list[np.ndarray]) -> float | None:
+    return float(np.mean(rates)) if rates else None
+
+
+def _baseline(
+    groups: dict[Group, dict[int, dict[str, Any]]], system: str, algo: str, grid: str
+) -> dict[str, Any]:
+    """Mean strict success on ``grid`` of the group that needs no context (natural PILCO for
+    PILCO, the ``dr`` variant for an SB3 algorithm), over all and over its solved seeds."""
+    variant = "natural" if algo == "pilco" else "dr"
+    seeds = groups.get((system, algo, variant), {})
+    rates = [success_rates(e[grid])[0] for _, e in sorted(seeds.items()) if grid in e]
+    if not rates:
+        return {}
+    nominal = _nominal(next(e[grid] for e in seeds.values() if grid in e))
+    solved = [r for r in rates if r[nominal] >= 0.9]
+    return {
+        "baseline": variant,
+        "baseline_seeds": len(rates),
+        "baseline_mean_strict": float(np.mean(rates)),
+        "baseline_solved_seeds": len(solved),
+        "baseline_mean_strict_solved": _mean_of(solved),
+    }
+
+
+def estimation_rows(data: dict[str, Any]) -> list[dict[str, Any]]:
+    """The summary's table: mean strict success over each grid with the measured and the
+    estimated context and the baseline needing no context, over all and over solved seeds."""
+
+    def fmt(value: float | None) -> str:
+        return "—" if value is None else f"{value:.3f}"
+
+    rows = []
+    for grid, g in data["grids"].items():
+        for algo, e in g["groups"].items():
+            ratio = e["mean_strict_estimated"] / max(e["mean_strict_measured"], 1e-12)
+            rows.append(
+                {
+                    "system": data["system"],
+                    "grid": grid,
+                    "algo": algo,
+                    "seeds": len(e["seeds"]),
+                    "measured": fmt(e["mean_strict_measured"]),
+                    "estimated": f"{e['mean_strict_estimated']:.3f} ({100 * ratio:.0f} %)",
+                    "no-context baseline": (
+                        f"{e['baseline']} {e['baseline_mean_strict']:.3f}"
+                        if "baseline" in e
+                        else "—"
+                    ),
+                    "solved seeds: measured / estimated": (
+                        f"{len(e['solved_seeds'])}: {fmt(e['mean_strict_measured_solved'])} / "
+                        f"{fmt(e['mean_strict_estimated_solved'])}"
+                    ),
+                    "baseline, solved seeds": (
+                        f"{e['baseline_solved_seeds']}: {fmt(e['baseline_mean_strict_solved'])}"
+                        if "baseline" in e
+                        else "—"
+                    ),
+                }
+            )
+    return rows
 
 
 def estimation_figure(data: dict[str, Any]) -> Any:

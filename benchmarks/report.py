@@ -409,6 +409,27 @@ def _write_report(root: Path, report: Path, command: str, figures: bool) -> Path
         _markdown_table(pilco_rows),
         "",
     ]
+    from benchmarks.estimation_report import estimation_data, estimation_rows
+
+    estimated = [
+        row
+        for system in sorted({g[0] for g in groups})
+        if (found := estimation_data(groups, system)) is not None
+        for row in estimation_rows(found)
+    ]
+    if estimated:
+        text += [
+            "## Π policies with the context estimated online",
+            "",
+            "Mean strict success over each grid with the measured context and with the "
+            "context estimated online from the nominal prior (its share of the measured), "
+            "beside the baseline that needs no context (natural PILCO; SB3 with context "
+            "randomisation); the last two columns over the seeds that solved their training "
+            "context (how many, then the means). Per-context maps: `estimation_<system>.png`.",
+            "",
+            _markdown_table(estimated),
+            "",
+        ]
     radius = radius_rows(agg)
     if radius:
         text += [

@@ -473,8 +473,18 @@ def test_evaluate_with_an_estimated_context_keeps_the_estimates(tmp_path):
     write_report(root, "test")
     data = json.loads((root / "report" / "estimation_pendulum.json").read_text())
     assert sorted(data["grids"]) == ["length", "mass_length"]
-    assert data["grids"]["length"]["groups"]["pilco"]["seeds"] == [0]
+    entry = data["grids"]["length"]["groups"]["pilco"]
+    assert entry["seeds"] == [0]
+    assert (entry["baseline"], entry["baseline_seeds"]) == ("natural", 1)  # needs no context
+    natural_record = json.loads((root / "cells" / natural.key / "eval_length.json").read_text())
+    assert entry["baseline_mean_strict"] == pytest.approx(
+        np.mean([r["success_strict"] for r in natural_record["rows"]])
+    )
+    assert set(entry["solved_seeds"]) <= {0}
     assert (root / "report" / "estimation_pendulum.png").exists()
+    summary = (root / "report" / "summary.md").read_text()
+    assert "## Π policies with the context estimated online" in summary
+    assert "| pendulum | length | pilco | 1 |" in summary
     with pytest.raises(ConfigError, match=r"pendulum-pilco-natural-seed0: an estimated context"):
         sweep_module.evaluate_cell(
             natural, root / "cells" / natural.key, study_config(path), context="estimated"
