@@ -355,24 +355,15 @@ def _write_report(root: Path, report: Path, command: str, figures: bool) -> Path
         from benchmarks.plots import all_figures
 
         figure_paths = all_figures(agg, groups, report, oracles)
-    pilco_rows = []
-    for (system, algo, variant), seeds in sorted(groups.items()):
-        if algo != "pilco":
-            continue
-        for seed, data in sorted(seeds.items()):
-            t = data["train"]
-            pilco_rows.append(
-                {
-                    "system": system,
-                    "variant": variant,
-                    "seed": seed,
-                    "solved": "yes" if t["solved"] else "no",
-                    "episodes": t["episodes"],
-                    "interaction (s)": f"{t['interaction_seconds']:.1f}",
-                    "train wall (s)": f"{t['train_wall_seconds']:.0f}",
-                    "strict at nominal": t["final_success_strict"],
-                }
-            )
+    from benchmarks.reliability import reliability, reliability_rows, training_rows
+
+    trained = [
+        data["train"]
+        for (_, algo, _), seeds in sorted(groups.items())
+        if algo == "pilco"
+        for _, data in sorted(seeds.items())
+    ]
+    pilco_rows = training_rows(trained)
     text = [
         "# Generalisation study",
         "",
@@ -405,6 +396,11 @@ def _write_report(root: Path, report: Path, command: str, figures: bool) -> Path
         _markdown_table(headline_rows(agg, solved_only=True)),
         "",
         "## PILCO training at the nominal context",
+        "",
+        "Seeds that solved the training context (strict success at least 0.9 on the "
+        "stopping test's start states) within the episode cap, and the medians over them:",
+        "",
+        _markdown_table(reliability_rows(reliability(trained))),
         "",
         _markdown_table(pilco_rows),
         "",

@@ -202,3 +202,39 @@ def test_a_cell_still_being_evaluated_is_left_out_of_the_report(tmp_path):
             (folder / f"eval_{grid}.json").write_text(json.dumps({"cell": cell}))
     groups = load_cells(tmp_path)
     assert list(groups[("pendulum", "pilco", "pi")]) == [0]
+
+
+def test_reliability_counts_solved_seeds_and_takes_medians_over_them(tmp_path):
+    """benchmarks.reliability on a folder of unevaluated cells: solved k of n per system and
+    variant, the unsolved seeds named, medians of episodes and wall over the solved only."""
+    from benchmarks.reliability import main, reliability_rows
+
+    def record(variant, seed, solved, episodes, wall):
+        return {
+            "algo": "pilco", "env_id": "pi_mdp/Pendulum-v0", "variant": variant, "seed": seed,
+            "solved": solved, "episodes": episodes, "train_wall_seconds": wall,
+            "interaction_seconds": 4.0 * episodes, "final_success_strict": 1.0 if solved else 0.0,
+            "config": {"train": {"max_episodes": 16}},
+        }  # fmt: skip
+
+    cells = [
+        record("pi", 100, True, 3, 100.0),
+        record("pi", 101, True, 7, 300.0),
+        record("pi", 102, False, 16, 900.0),
+        record("natural", 100, True, 5, 200.0),
+    ]
+    for r in cells:
+        folder = tmp_path / "cells" / f"pendulum-pilco-{r['variant']}-seed{r['seed']}"
+        folder.mkdir(parents=True)
+        (folder / "train.json").write_text(json.dumps(r))
+    main([str(tmp_path)])
+    summary = json.loads((tmp_path / "reliability.json").read_text())["groups"]
+    pi = summary["pendulum/pi"]
+    assert (pi["seeds"], pi["solved_seeds"]) == ([100, 101, 102], [100, 101])
+    assert pi["median_episodes_to_solve"] == 5.0  # of 3 and 7: the failure's 16 is left out
+    assert pi["median_wall_seconds_to_solve"] == 200.0
+    rows = {r["variant"]: r for r in reliability_rows(summary)}
+    assert rows["pi"]["solved"] == "2 of 3" and rows["pi"]["unsolved seeds"] == "102"
+    assert rows["natural"]["unsolved seeds"] == "—"
+    with pytest.raises(SystemExit, match="no PILCO cell"):
+        main([str(tmp_path / "empty")])

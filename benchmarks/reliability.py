@@ -1,0 +1,120 @@
+"""PILCO's reliability at its training context, from the cells' ``train.json``: per system and
+variant, how many seeds solved it (strict success ≥ the stopping target on the stopping
+test's start states), the median number of episodes and the median wall time to solve.
+
+Works on any folder of cells, evaluated or not (a study, or a tuning folder of ``pi-bench
+train`` runs): ``python -m benchmarks.reliability benchmarks/results/tuning/<folder>``
+prints the table and writes ``<folder>/reliability.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from benchmarks._io import command_line, write_json_atomic
+from benchmarks.registry import SYSTEM_OF_ENV
+
+__all__ = ["reliability", "reliability_rows", "training_rows"]
+
+
+def _records(root: Path) -> list[dict[str, Any]]:
+    """The PILCO cells' training records under ``root/cells``, in folder order."""
+    out = []
+    for path in sorted((root / "cells").glob("*/train.json")):
+        record = json.loads(path.read_text())
+        if record.get("algo") == "pilco":
+            out.append(record)
+    return out
+
+
+def reliability(records: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per ``"<system>/<variant>"``: seeds, those solved, and the medians over the solved.
+
+    :param records: PILCO ``train.json`` records.
+    """
+    by_group: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    for r in records:
+        by_group[f"{SYSTEM_OF_ENV[r['env_id']]}/{r['variant']}"].append(r)
+    out = {}
+    for group, rs in sorted(by_group.items()):
+        solved = [r for r in rs if r["solved"]]
+        out[group] = {
+            "seeds": sorted(int(r["seed"]) for r in rs),
+            "solved_seeds": sorted(int(r["seed"]) for r in solved),
+            "episode_caps": sorted({int(r["config"]["train"]["max_episodes"]) for r in rs}),
+            "median_episodes_to_solve": (
+                float(np.median([r["episodes"] for r in solved])) if solved else None
+            ),
+            "median_wall_seconds_to_solve": (
+                float(np.median([r["train_wall_seconds"] for r in solved])) if solved else None
+            ),
+            "episodes_to_solve": {int(r["seed"]): int(r["episodes"]) for r in solved},
+        }
+    return out
+
+
+def reliability_rows(summary: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    """One table row per group of :func:`reliability`."""
+    rows = []
+    for group, s in summary.items():
+        system, variant = group.split("/")
+        episodes, wall = s["median_episodes_to_solve"], s["median_wall_seconds_to_solve"]
+        rows.append(
+            {
+                "system": system,
+                "variant": variant,
+                "solved": f"{len(s['solved_seeds'])} of {len(s['seeds'])}",
+                "episode cap": "/".join(str(c) for c in s["episode_caps"]),
+                "median episodes to solve": "—" if episodes is None else f"{episodes:g}",
+                "median wall to solve (s)": "—" if wall is None else f"{wall:.0f}",
+                "unsolved seeds": ", ".join(
+                    str(x) for x in s["seeds"] if x not in s["solved_seeds"]
+                )
+                or "—",
+            }
+        )
+    return rows
+
+
+def training_rows(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One table row per PILCO cell: solved, episodes, interaction and wall time."""
+    return [
+        {
+            "system": SYSTEM_OF_ENV[t["env_id"]],
+            "variant": t["variant"],
+            "seed": t["seed"],
+            "solved": "yes" if t["solved"] else "no",
+            "episodes": t["episodes"],
+            "interaction (s)": f"{t['interaction_seconds']:.1f}",
+            "train wall (s)": f"{t['train_wall_seconds']:.0f}",
+            "strict at nominal": t["final_success_strict"],
+        }
+        for t in sorted(
+            records, key=lambda t: (SYSTEM_OF_ENV[t["env_id"]], t["variant"], t["seed"])
+        )
+    ]
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("folder", help="a folder with cells/<cell>/train.json")
+    args = parser.parse_args(argv)
+    from benchmarks.report import _markdown_table
+
+    root = Path(args.folder)
+    records = _records(root)
+    if not records:
+        raise SystemExit(f"{root}: no PILCO cell with a train.json under {root / 'cells'}")
+    summary = reliability(records)
+    print(_markdown_table(reliability_rows(summary)))
+    write_json_atomic(root / "reliability.json", {"command": command_line(), "groups": summary})
+
+
+if __name__ == "__main__":
+    main()
