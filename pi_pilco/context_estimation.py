@@ -32,10 +32,10 @@ many episodes are estimated at once.
 the one with the least Fisher information about the context, not the oldest: once the pole
 rests upright, new transitions say little, and a window of them alone lets the estimate drift.
 Once an episode's estimate has converged (its last refit moved no log parameter by more than
-:data:`CONVERGED`), a new transition less informative than every kept one would be the one
-dropped, so it is dropped at once and that episode is not refitted (``skip_uninformative``):
-its window, and so its posterior, are unchanged. Once the pole rests, most updates are such,
-which makes batched evaluations about three times cheaper.
+:data:`~pi_pilco.context_window.CONVERGED`), a new transition less informative than every
+kept one would be the one dropped, so it is dropped at once and that episode is not refitted
+(``skip_uninformative``): its window, and so its posterior, are unchanged. Once the pole
+rests, most updates are such, which makes batched evaluations about three times cheaper.
 
 **The control step.** The env's step ``dt`` is fixed in seconds, so the Π-time of one step,
 ``dt·√(g/l)`` on the pendulum, changes with the context: the GP learned increments over the
@@ -49,59 +49,19 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
 import torch
 
 from pi_mdp import PiTransform
+from pi_pilco.context_window import ContextBatch, enter, refit
 from pi_pilco.gp import GPDynamicsModel
 from pi_pilco.pi_likelihood import PiTransitionLikelihood, predictive_posterior
 
 __all__ = ["ContextBatch", "GPContextEstimator"]
 
 DTYPE = torch.float64
-#: episodes refitted together in :meth:`GPContextEstimator.step`
-_CHUNK = 256
-#: an estimate has converged when its last refit moved no log parameter by more than this
-CONVERGED = 1e-3
-
-
-@dataclass
-class ContextBatch:
-    """The estimation state of ``B`` independent episodes (:meth:`GPContextEstimator.start`).
-
-    Each episode keeps ``window + 1`` transition slots: the kept transitions and one for the
-    next. All tensors are float64 except the counters.
-    """
-
-    x: torch.Tensor  #: natural GP inputs ``[obs, action]`` ``(B, W + 1, D)``
-    delta: torch.Tensor  #: natural state increments ``(B, W + 1, E)``
-    #: GP variance (noise included) at the estimate when each slot was written ``(B, W + 1, E)``
-    gp_var: torch.Tensor
-    mask: torch.Tensor  #: 1.0 where a slot holds a kept transition ``(B, W + 1)``
-    age: torch.Tensor  #: when each slot was written (update count) ``(B, W + 1)``
-    free: torch.Tensor  #: the slot the next transition goes to ``(B,)``, int64
-    params: torch.Tensor  #: log estimated context variables, then log model error ``(B, P)``
-    prior: np.ndarray  #: every context variable of the prior, natural units ``(B, K)``
-    log_prior: torch.Tensor  #: its log ``(B, K)``
-    low: torch.Tensor  #: log lower bounds of the estimated variables ``(B, d)``
-    high: torch.Tensor  #: log upper bounds ``(B, d)``
-    transitions: torch.Tensor  #: transitions taken in ``(B,)``, int64
-    skipped: torch.Tensor  #: non-finite transitions skipped ``(B,)``, int64
-    clipped: torch.Tensor  #: whether the estimate was clipped at the last update ``(B,)``
-    #: each slot's Fisher information about the context at the last refit ``(B, W + 1)``
-    information: torch.Tensor
-    refits: torch.Tensor  #: refits done ``(B,)``, int64
-    #: the largest change of a log parameter at the last refit ``(B,)`` (inf before the first)
-    last_move: torch.Tensor
-    updates: int = 0
-
-    @property
-    def size(self) -> int:
-        """Number of episodes."""
-        return int(self.params.shape[0])
 
 
 class GPContextEstimator:
@@ -435,122 +395,29 @@ class GPContextEstimator:
         delta_new = torch.as_tensor(delta, dtype=DTYPE)
         batch.updates += 1
         lazy = self.keep == "informative" and self.skip_uninformative
-        valid_t = torch.as_tensor(valid)
-        take = valid_t.clone()
-        settled = torch.zeros_like(take)
-        least = torch.zeros(batch.size, dtype=DTYPE)
-        if lazy:
-            kept = batch.mask > 0
-            least = torch.where(kept, batch.information, math.inf).amin(1)
-            settled = (kept.sum(1) >= self.window) & (batch.last_move <= CONVERGED) & take
-            if self.frozen_variance:  # a bound from the GP mean decides most without variances
-                rows = torch.nonzero(settled)[:, 0]
-                bound = self._chunked(
-                    lambda c: self.likelihood.information_bound(
-                        batch.params[c], x_new[c, None], delta_new[c, None], batch.log_prior[c]
-                    )[:, 0],
-                    rows,
-                )
-                take[rows[bound < least[rows]]] = False
-        rows = torch.nonzero(take)[:, 0]
-        new_var = (
-            self._chunked(
-                lambda c: self.likelihood.gp_variance(
-                    batch.params[c], x_new[c, None], batch.log_prior[c]
-                )[:, 0],
-                rows,
-                (self.likelihood.log_error0.shape[0],),
-            )
-            if self.frozen_variance
-            else None
+        rows = enter(
+            self.likelihood,
+            batch,
+            x_new,
+            delta_new,
+            torch.as_tensor(valid),
+            self.window,
+            self.frozen_variance,
+            lazy,
         )
-        if lazy and bool(settled[rows].any()):
-            # the exact information of the rest; a transition below every kept one would be
-            # the one dropped: the window, and so the posterior, stay as they are
-            pick = settled[rows]
-            undecided = rows[pick]
-            frozen = None if new_var is None else new_var[pick][:, None]
-            one = torch.ones(undecided.numel(), 1, dtype=DTYPE)
-            info = self.likelihood.data_score(
-                batch.params[undecided],
-                x_new[undecided, None],
-                delta_new[undecided, None],
-                one,
-                batch.log_prior[undecided],
-                frozen,
-            )[3][:, 0]
-            keep_row = torch.ones_like(pick)
-            keep_row[torch.nonzero(pick)[:, 0]] = info >= least[undecided]
-            rows = rows[keep_row]
-            new_var = None if new_var is None else new_var[keep_row]
-        free = batch.free[rows]
-        batch.x[rows, free] = x_new[rows]
-        batch.delta[rows, free] = delta_new[rows]
-        if new_var is not None:
-            batch.gp_var[rows, free] = new_var
-        batch.mask[rows, free] = 1.0
-        batch.age[rows, free] = float(batch.updates)
-        batch.transitions[valid_t] += 1
-        batch.skipped[~valid_t] += 1
-        refit = rows if lazy else torch.arange(batch.size)
-        if refit.numel():
-            self._refit(batch, refit)
-        return self._contexts(batch)
-
-    @staticmethod
-    def _chunked(fn: Any, rows: torch.Tensor, width: tuple[int, ...] = ()) -> torch.Tensor:
-        """``fn`` over ``rows`` in chunks (the kernels' memory), concatenated; ``width``: the
-        shape of one row's result (for no rows)."""
-        if not rows.numel():
-            return torch.zeros((0, *width), dtype=DTYPE)
-        return torch.cat([fn(rows[i : i + _CHUNK]) for i in range(0, rows.numel(), _CHUNK)])
-
-    def _refit(self, batch: ContextBatch, rows: torch.Tensor) -> None:
-        """Fisher steps for the episodes ``rows``, then each one's next slot."""
-        # episodes are independent: chunks bound the memory of the (E, rows, n) kernels
-        results = []
-        for i in range(0, rows.numel(), _CHUNK):
-            c = rows[i : i + _CHUNK]
-            mask = batch.mask[c]
-            # the kept slots first, in slot order: while windows fill, most slots are empty
-            used = max(int(mask.sum(1).max()), 1)
-            order = torch.argsort(mask, dim=1, descending=True, stable=True)[:, :used]
-
-            def kept(t: torch.Tensor, order: torch.Tensor = order) -> torch.Tensor:
-                return t.gather(1, order[..., None].expand(-1, -1, t.shape[-1]))
-
-            params, information = self.likelihood.fisher_steps(
-                batch.params[c],
-                kept(batch.x[c]),
-                kept(batch.delta[c]),
-                mask.gather(1, order),
-                batch.log_prior[c],
+        if not lazy:
+            rows = torch.arange(batch.size)
+        if rows.numel():
+            refit(
+                self.likelihood,
+                batch,
+                rows,
                 self.iterations,
-                kept(batch.gp_var[c]) if self.frozen_variance else None,
+                self.frozen_variance,
+                self.keep,
+                len(self._est_idx),
             )
-            slots = torch.zeros_like(mask).scatter_(1, order, information)
-            results.append((params, slots))
-        params = torch.cat([r[0] for r in results])
-        information = torch.cat([r[1] for r in results])
-        d = len(self._est_idx)
-        theta = params[:, :d]
-        clipped = torch.minimum(torch.maximum(theta, batch.low[rows]), batch.high[rows])
-        batch.clipped[rows] = (clipped != theta).any(1)
-        params = torch.cat([clipped, params[:, d:]], 1)
-        batch.last_move[rows] = (params - batch.params[rows]).abs().amax(1)
-        batch.params[rows] = params
-        batch.information[rows] = information
-        batch.refits[rows] += 1
-        # the next slot: an empty one, else the one to drop
-        mask = batch.mask[rows]
-        empty = mask == 0
-        score = information if self.keep == "informative" else batch.age[rows]
-        score = torch.where(empty, torch.full_like(score, -math.inf), score)
-        free = torch.argmin(score, 1)
-        full = ~empty.any(1)
-        mask[full, free[full]] = 0.0
-        batch.mask[rows] = mask
-        batch.free[rows] = free
+        return self._contexts(batch)
 
     def context_rows(self, batch: ContextBatch) -> np.ndarray:
         """Each episode's estimate ``(B, K)``, natural units, in the transform's context order
