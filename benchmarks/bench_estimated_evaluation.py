@@ -25,14 +25,21 @@ CELL = "benchmarks/results/paper/cells/pendulum-pilco-pi-seed0"
 GOAL_S = 300.0
 
 
-def scale_hits(estimates: np.ndarray, contexts: np.ndarray) -> float:
-    """Share of episodes whose time scale √(l/g) and torque scale m·g·l are within 5 %."""
-    time_scale = np.sqrt(estimates[..., 1] / estimates[..., 2])
-    time_true = np.sqrt(contexts[..., 1] / contexts[..., 2])
-    torque = estimates.prod(-1) / contexts.prod(-1)
-    return float(
-        np.mean((np.abs(time_scale / time_true - 1) <= 0.05) & (np.abs(torque - 1) <= 0.05))
-    )
+def scale_hits(estimates: np.ndarray, contexts: np.ndarray, names: list[str]) -> float:
+    """Share of episodes whose time scale √(l/g) and torque scale m·g·l are within 5 %.
+
+    :param estimates: ``(C, N, K)`` estimated contexts.
+    :param contexts: ``(C, 1, K)`` true contexts.
+    :param names: the context variables' order along ``K``.
+    """
+    m, length, g = (names.index(k) for k in ("m", "l", "g"))
+
+    def scales(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return np.sqrt(c[..., length] / c[..., g]), c[..., m] * c[..., g] * c[..., length]
+
+    (t_est, q_est), (t_true, q_true) = scales(estimates), scales(contexts)
+    hit = (np.abs(t_est / t_true - 1) <= 0.05) & (np.abs(q_est / q_true - 1) <= 0.05)
+    return float(np.mean(hit))
 
 
 def main() -> None:
@@ -87,7 +94,8 @@ def main() -> None:
         if context == "estimated":
             truth = np.array([[c[n] for n in res.context_names] for c in res.contexts])
             runs[context]["scales_within_5pct"] = {
-                str(k): scale_hits(v, truth[:, None, :]) for k, v in res.estimates.items()
+                str(k): scale_hits(v, truth[:, None, :], res.context_names)
+                for k, v in res.estimates.items()
             }
         print(context, json.dumps(runs[context]), flush=True)
     out = {
