@@ -115,36 +115,32 @@ def enter(
             )
             take[rows[bound < least[rows]]] = False
     rows = torch.nonzero(take)[:, 0]
+    new_var = None  # (B, E), set on the rows still taking their transition
+    if frozen_variance:
 
-    def variance(c: torch.Tensor) -> torch.Tensor:
-        return likelihood.gp_variance(batch.params[c], x_new[c, None], batch.log_prior[c])[:, 0]
+        def variance(c: torch.Tensor) -> torch.Tensor:
+            return likelihood.gp_variance(batch.params[c], x_new[c, None], batch.log_prior[c])[:, 0]
 
-    n_out = likelihood.log_error0.shape[0]
-    new_var = chunked(variance, rows, (n_out,)) if frozen_variance else None
-    if lazy and bool(settled[rows].any()):
+        new_var = torch.zeros(batch.size, likelihood.log_error0.shape[0], dtype=DTYPE)
+        new_var[rows] = chunked(variance, rows, (new_var.shape[1],))
+    if lazy:
         # the exact information of the rest; a transition below every kept one would be
         # the one dropped: the window, and so the posterior, stay as they are
-        pick = settled[rows]
-        undecided = rows[pick]
-        frozen = None if new_var is None else new_var[pick][:, None]
-        one = torch.ones(undecided.numel(), 1, dtype=DTYPE)
-        info = likelihood.data_score(
-            batch.params[undecided],
-            x_new[undecided, None],
-            delta_new[undecided, None],
-            one,
-            batch.log_prior[undecided],
-            frozen,
-        )[3][:, 0]
-        keep_row = torch.ones_like(pick)
-        keep_row[torch.nonzero(pick)[:, 0]] = info >= least[undecided]
-        rows = rows[keep_row]
-        new_var = None if new_var is None else new_var[keep_row]
+        def information(c: torch.Tensor) -> torch.Tensor:
+            frozen = None if new_var is None else new_var[c, None]
+            one = torch.ones(c.numel(), 1, dtype=DTYPE)
+            return likelihood.data_score(
+                batch.params[c], x_new[c, None], delta_new[c, None], one, batch.log_prior[c], frozen
+            )[3][:, 0]
+
+        undecided = rows[settled[rows]]
+        take[undecided[chunked(information, undecided) < least[undecided]]] = False
+        rows = torch.nonzero(take)[:, 0]
     free = batch.free[rows]
     batch.x[rows, free] = x_new[rows]
     batch.delta[rows, free] = delta_new[rows]
     if new_var is not None:
-        batch.gp_var[rows, free] = new_var
+        batch.gp_var[rows, free] = new_var[rows]
     batch.mask[rows, free] = 1.0
     batch.age[rows, free] = float(batch.updates)
     batch.transitions[valid_t] += 1
