@@ -320,7 +320,7 @@ def _check_study(cfg: dict[str, Any], name: str) -> None:
         raise ConfigError(f"{name}: eval.grids must be a list, got {ev['grids']!r}")
     for grid in ev["grids"]:
         check_choice("grid", grid, GRIDS, f"{name}: eval.grids")
-        applies = [s for s in systems if s in SYSTEMS and grid_applies(SYSTEMS[s], grid)]
+        applies = [s for s in systems if grid_applies(SYSTEMS[s], grid)]
         if not applies:
             raise ConfigError(
                 f"{name}: eval.grids {grid!r} applies to none of the study's systems {systems}"

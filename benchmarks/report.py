@@ -130,6 +130,7 @@ def _per_seed(record: dict[str, Any]) -> dict[str, Any]:
         "s09": controllable_area(returns, r_train, 0.9),
         "curve": controllable_area_curve(returns, r_train, TAUS),
         "frac_strict": float(np.mean(strict >= 0.9)),
+        "strict_area": float(np.mean(strict)),
         "gap": float(np.mean(r_train - returns)),
         "solved_nominal": bool(strict[nominal] >= 0.9),
     }
@@ -155,7 +156,7 @@ def aggregate(groups: dict[Group, dict[int, dict[str, Any]]]) -> dict[Group, dic
                 "curves": np.array([p["curve"] for p in per]),
                 "s09": bootstrap_ci([p["s09"] for p in per]),
                 "frac_strict": bootstrap_ci([p["frac_strict"] for p in per]),
-                "strict_area": bootstrap_ci([float(np.mean(p["strict"])) for p in per]),
+                "strict_area": bootstrap_ci([p["strict_area"] for p in per]),
                 "r_train": bootstrap_ci([p["r_train"] for p in per]),
                 "gap": bootstrap_ci([p["gap"] for p in per]),
                 "n_seeds": len(per),
@@ -171,9 +172,8 @@ def aggregate(groups: dict[Group, dict[int, dict[str, Any]]]) -> dict[Group, dic
 def _solved_only(per: list[dict[str, Any]]) -> dict[str, Any]:
     """The headline figures' means and intervals over the given (solved) seeds."""
     out: dict[str, Any] = {"n_seeds": len(per)}
-    for key in ("s09", "frac_strict", "r_train", "gap"):
+    for key in ("s09", "frac_strict", "r_train", "gap", "strict_area"):
         out[key] = bootstrap_ci([p[key] for p in per]) if per else None
-    out["strict_area"] = bootstrap_ci([float(np.mean(p["strict"])) for p in per]) if per else None
     return out
 
 
@@ -204,35 +204,25 @@ def headline_rows(
         g = entry.get("mass_length")
         if g is None:
             continue
-        if solved_only:
-            s = g["solved"]
-            if not s["n_seeds"]:
-                continue
-            n = s["n_seeds"]
-            rows.append(
-                {
-                    "system": system,
-                    "algo": algo,
-                    "variant": variant,
-                    "solved seeds": f"{n} of {g['n_seeds']}",
-                    "S(0.9)": _fmt(s["s09"], n),
-                    "strict>=0.9": _fmt(s["frac_strict"], n),
-                    "R(c_train)": _fmt(s["r_train"], n, 1),
-                    "mean GenGap": _fmt(s["gap"], n, 1),
-                }
-            )
+        figures = g["solved"] if solved_only else g
+        n = figures["n_seeds"]
+        if not n:  # no seed solved its training context
             continue
+        counts = (
+            {"solved seeds": f"{n} of {g['n_seeds']}"}
+            if solved_only
+            else {"seeds": n, "solved at c_train": f"{g['n_solved_nominal']}/{n}"}
+        )
         rows.append(
             {
                 "system": system,
                 "algo": algo,
                 "variant": variant,
-                "seeds": g["n_seeds"],
-                "solved at c_train": f"{g['n_solved_nominal']}/{g['n_seeds']}",
-                "S(0.9)": _fmt(g["s09"], g["n_seeds"]),
-                "strict>=0.9": _fmt(g["frac_strict"], g["n_seeds"]),
-                "R(c_train)": _fmt(g["r_train"], g["n_seeds"], 1),
-                "mean GenGap": _fmt(g["gap"], g["n_seeds"], 1),
+                **counts,
+                "S(0.9)": _fmt(figures["s09"], n),
+                "strict>=0.9": _fmt(figures["frac_strict"], n),
+                "R(c_train)": _fmt(figures["r_train"], n, 1),
+                "mean GenGap": _fmt(figures["gap"], n, 1),
             }
         )
     return rows
