@@ -14,6 +14,7 @@ from benchmarks.cells import Cell, cell_config, cell_grids, estimates_context
 from benchmarks.locks import cell_lock
 from benchmarks.registry import ConfigError
 from benchmarks.study import refuse_other_config
+from benchmarks.train_checkpoint import CHECKPOINT
 
 __all__ = [
     "ESTIMATOR_SETTINGS",
@@ -239,9 +240,17 @@ def _run_cell(cell: Cell, study: dict[str, Any], root: str) -> str:
     cfg = cell_config(cell, study)
     record = folder / "train.json"
     if folder.exists() and not record.exists():
-        # an interrupted training: its logs and any evaluation of an older model would mix
-        # with the new run's, so the cell starts afresh
-        shutil.rmtree(folder)
+        # an interrupted training: any evaluation of an older model would mix with the new
+        # run's, so the cell starts afresh, or, with a PILCO checkpoint, from its last episode
+        # (the checkpoint and the TensorBoard logs of the episodes it holds stay)
+        kept = {CHECKPOINT, "tb"} if (folder / CHECKPOINT / "state.json").exists() else set()
+        for path in folder.iterdir():
+            if path.name in kept:
+                continue
+            if path.is_dir():
+                shutil.rmtree(path)
+            else:
+                path.unlink()
     folder.mkdir(parents=True, exist_ok=True)
     refuse_other_config(record, cfg, f"configs/{cell.algo}_{cell.system}.yaml now gives")
     prefix = f"[{cell.key}] "

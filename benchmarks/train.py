@@ -13,6 +13,11 @@ from benchmarks.registry import ENV_DT
 __all__ = ["ENV_DT", "train_pilco"]  # ENV_DT lives in the registry; kept here for importers
 
 
+def _solved(row: dict[str, Any], target: float) -> bool:
+    """Whether an episode's row passed the stopping test (random episodes have none)."""
+    return "success_strict" in row and row["success_strict"] >= target
+
+
 def train_pilco(
     env_id: str,
     variant: str,
@@ -34,7 +39,10 @@ def train_pilco(
     used is recorded as ``stop_seed`` in ``train.json``. The strict success is also logged
     to TensorBoard as ``eval/strict_success_c_train`` at the episode's step.
     Writes ``folder/model.zip`` and ``folder/train.json`` (atomically); if ``train.json``
-    exists the run is not repeated and its record is returned.
+    exists the run is not repeated and its record is returned. After every episode a
+    checkpoint goes to ``folder/checkpoint`` (:mod:`benchmarks.train_checkpoint`): a run
+    stopped between episodes resumes from its last one, and ends as it would have without
+    the stop. The checkpoint is removed with the run's own files written.
 
     :param env_id: contextual env id.
     :param variant: ``"pi"`` or ``"natural"``.
@@ -53,6 +61,12 @@ def train_pilco(
 
     import pi_mdp
     from benchmarks.evaluation import evaluate, policy_fn_of
+    from benchmarks.train_checkpoint import (
+        load_checkpoint,
+        remove_checkpoint,
+        run_identity,
+        save_checkpoint,
+    )
     from pi_pilco import PiPILCO
 
     record_path = folder / "train.json"
@@ -65,15 +79,28 @@ def train_pilco(
     if variant == "pi":
         env = pi_mdp.PiMDPWrapper(env)
     tb = str(folder / "tb") if tensorboard else None
-    model = PiPILCO("RBFPolicy", env, seed=seed, tensorboard_log=tb, **cfg["model"])
+    identity = run_identity(env_id, variant, seed, cfg, context)
+    resumed = load_checkpoint(folder, identity, env, tensorboard_log=tb)
+    if resumed is None:
+        model = PiPILCO("RBFPolicy", env, seed=seed, tensorboard_log=tb, **cfg["model"])
+        episodes: list[dict[str, Any]] = []
+        train_seconds = 0.0
+        commands = [command_line()]
+    else:
+        model, progress = resumed
+        episodes, train_seconds = progress["episodes"], progress["train_seconds"]
+        commands = [*progress["commands"], command_line()]
+        print(f"{log_prefix}resumed after episode {len(episodes)} ({train_seconds:.0f} s)")
     transform = cast(pi_mdp.PiMDPWrapper, env).transform if variant == "pi" else None
     nominal = [cast(Any, env.unwrapped).get_context()]
     ev, tr = cfg["eval"], cfg["train"]
     stop_seed = tr.get("stop_seed", ev["seed"])
-    episodes: list[dict[str, Any]] = []
-    train_seconds = 0.0
     solved_at = None
-    for episode in range(1, tr["max_episodes"] + 1):
+    if episodes and _solved(episodes[-1], tr["success_target"]):
+        solved_at = len(episodes)  # stopped after the last episode, before its files
+    episode = len(episodes)
+    while solved_at is None and episode < tr["max_episodes"]:
+        episode += 1
         start = time.perf_counter()
         model.learn(model.control_steps, reset_num_timesteps=episode == 1, tb_log_name="pilco")
         train_seconds += time.perf_counter() - start
@@ -104,11 +131,12 @@ def train_pilco(
             )
         row["train_wall_seconds"] = train_seconds
         episodes.append(row)
-        if row.get("success_strict", 0.0) >= tr["success_target"]:
+        if _solved(row, tr["success_target"]):
             solved_at = episode
-            break
+        progress = {"episodes": episodes, "train_seconds": train_seconds, "commands": commands}
+        save_checkpoint(folder, model, identity, progress)
     result = {
-        "command": command_line(),
+        "command": commands[0],
         "machine": machine(),
         "algo": "pilco",
         "env_id": env_id,
@@ -125,7 +153,10 @@ def train_pilco(
         "final_success_paper": episodes[-1].get("success_paper"),
         "history": episodes,
     }
+    if len(commands) > 1:
+        result["resumed_by"] = commands[1:]
     folder.mkdir(parents=True, exist_ok=True)
     model.save(folder / "model.zip")
     write_json_atomic(record_path, result)
+    remove_checkpoint(folder)
     return result
