@@ -1,6 +1,7 @@
 """PILCO's reliability at its training context, from the cells' ``train.json``: per system and
 variant, how many seeds solved it (strict success ≥ the stopping target on the stopping
-test's start states), the median number of episodes and the median wall time to solve.
+test's start states), the median number of episodes and the median wall time to solve, and
+where the wall time went (GP fits, policy optimisation, stopping tests, the rest).
 
 Works on any folder of cells, evaluated or not (a study, or a tuning folder of ``pi-bench
 train`` runs): ``python -m benchmarks.reliability benchmarks/results/tuning/<folder>``
@@ -20,7 +21,7 @@ import numpy as np
 from benchmarks._io import command_line, write_json_atomic
 from benchmarks.registry import SYSTEM_OF_ENV
 
-__all__ = ["reliability", "reliability_rows", "training_rows"]
+__all__ = ["reliability", "reliability_rows", "time_split", "training_rows"]
 
 
 def _records(root: Path) -> list[dict[str, Any]]:
@@ -31,6 +32,35 @@ def _records(root: Path) -> list[dict[str, Any]]:
         if record.get("algo") == "pilco":
             out.append(record)
     return out
+
+
+def _wall(record: dict[str, Any]) -> float:
+    """A run's wall seconds: training and stopping tests (older records: training alone)."""
+    return float(record.get("wall_seconds", record["train_wall_seconds"]))
+
+
+def time_split(records: list[dict[str, Any]]) -> dict[str, float | None]:
+    """Where the runs' wall time went, as shares of their summed wall time: the GP fits,
+    the policy optimisations, the stopping tests (None for records that did not time them)
+    and the rest (real episodes, bookkeeping).
+
+    :param records: PILCO ``train.json`` records.
+    """
+    total = sum(_wall(r) for r in records)
+    parts = {
+        part: sum(row.get(f"{part}_seconds", 0.0) for r in records for row in r["history"])
+        for part in ("gp", "policy", "test")
+    }
+    timed_tests = all("test_wall_seconds" in r for r in records)
+    if total <= 0:
+        return {"gp": None, "policy": None, "test": None, "other": None}
+    other = total - sum(parts.values())
+    return {
+        "gp": parts["gp"] / total,
+        "policy": parts["policy"] / total,
+        "test": parts["test"] / total if timed_tests else None,
+        "other": other / total,
+    }
 
 
 def reliability(records: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
@@ -52,9 +82,13 @@ def reliability(records: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
                 float(np.median([r["episodes"] for r in solved])) if solved else None
             ),
             "median_wall_seconds_to_solve": (
-                float(np.median([r["train_wall_seconds"] for r in solved])) if solved else None
+                float(np.median([_wall(r) for r in solved])) if solved else None
             ),
+            # older records timed the training alone, not the stopping tests
+            "wall_includes_tests": all("wall_seconds" in r for r in rs),
             "episodes_to_solve": {int(r["seed"]): int(r["episodes"]) for r in solved},
+            "median_wall_seconds": float(np.median([_wall(r) for r in rs])),
+            "time_split": time_split(rs),
         }
     return out
 
@@ -73,6 +107,9 @@ def reliability_rows(summary: dict[str, dict[str, Any]]) -> list[dict[str, Any]]
                 "episode cap": "/".join(str(c) for c in s["episode_caps"]),
                 "median episodes to solve": "—" if episodes is None else f"{episodes:g}",
                 "median wall to solve (s)": "—" if wall is None else f"{wall:.0f}",
+                "time: GP / policy / test / other (%)": " / ".join(
+                    "—" if v is None else f"{100 * v:.0f}" for v in s["time_split"].values()
+                ),
                 "unsolved seeds": ", ".join(
                     str(x) for x in s["seeds"] if x not in s["solved_seeds"]
                 )
@@ -92,7 +129,7 @@ def training_rows(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
             "solved": "yes" if t["solved"] else "no",
             "episodes": t["episodes"],
             "interaction (s)": f"{t['interaction_seconds']:.1f}",
-            "train wall (s)": f"{t['train_wall_seconds']:.0f}",
+            "wall (s)": f"{_wall(t):.0f}",
             "strict at nominal": t["final_success_strict"],
         }
         for t in sorted(

@@ -38,6 +38,9 @@ def train_pilco(
     the evaluation's seed ``cfg["eval"]["seed"]`` (the committed study's protocol); the seed
     used is recorded as ``stop_seed`` in ``train.json``. The strict success is also logged
     to TensorBoard as ``eval/strict_success_c_train`` at the episode's step.
+    ``train.json`` keeps the wall seconds of training (``train_wall_seconds``: real
+    episodes, GP fits, policy optimisation), of the stopping tests (``test_wall_seconds``)
+    and their sum (``wall_seconds``), in total and per episode.
     Writes ``folder/model.zip`` and ``folder/train.json`` (atomically); if ``train.json``
     exists the run is not repeated and its record is returned. After every episode a
     checkpoint goes to ``folder/checkpoint`` (:mod:`benchmarks.train_checkpoint`): a run
@@ -84,11 +87,12 @@ def train_pilco(
     if resumed is None:
         model = PiPILCO("RBFPolicy", env, seed=seed, tensorboard_log=tb, **cfg["model"])
         episodes: list[dict[str, Any]] = []
-        train_seconds = 0.0
+        train_seconds = test_seconds = 0.0
         commands = [command_line()]
     else:
         model, progress = resumed
         episodes, train_seconds = progress["episodes"], progress["train_seconds"]
+        test_seconds = progress["test_seconds"]
         commands = [*progress["commands"], command_line()]
         print(f"{log_prefix}resumed after episode {len(episodes)} ({train_seconds:.0f} s)")
     transform = cast(pi_mdp.PiMDPWrapper, env).transform if variant == "pi" else None
@@ -106,6 +110,7 @@ def train_pilco(
         train_seconds += time.perf_counter() - start
         row: dict[str, Any] = dict(model.history[-1])
         if episode > model.n_random_episodes:
+            test_start = time.perf_counter()
             res = evaluate(
                 policy_fn_of(model),
                 env_id,
@@ -117,6 +122,8 @@ def train_pilco(
                 transform=transform,
             )
             row.update(res.summary()[0])
+            row["test_seconds"] = time.perf_counter() - test_start
+            test_seconds += row["test_seconds"]
             # learn() dumped this episode's logs at num_timesteps: dump the test at that step
             model.logger.record("eval/strict_success_c_train", row["success_strict"])
             model.logger.dump(step=model.num_timesteps)
@@ -130,10 +137,16 @@ def train_pilco(
                 flush=True,
             )
         row["train_wall_seconds"] = train_seconds
+        row["wall_seconds"] = train_seconds + test_seconds
         episodes.append(row)
         if _solved(row, tr["success_target"]):
             solved_at = episode
-        progress = {"episodes": episodes, "train_seconds": train_seconds, "commands": commands}
+        progress = {
+            "episodes": episodes,
+            "train_seconds": train_seconds,
+            "test_seconds": test_seconds,
+            "commands": commands,
+        }
         save_checkpoint(folder, model, identity, progress)
     result = {
         "command": commands[0],
@@ -149,6 +162,8 @@ def train_pilco(
         "episodes": solved_at or len(episodes),
         "interaction_seconds": model.num_timesteps * ENV_DT[env_id],
         "train_wall_seconds": train_seconds,
+        "test_wall_seconds": test_seconds,
+        "wall_seconds": train_seconds + test_seconds,
         "final_success_strict": episodes[-1].get("success_strict"),
         "final_success_paper": episodes[-1].get("success_paper"),
         "history": episodes,

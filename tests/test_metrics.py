@@ -206,22 +206,29 @@ def test_a_cell_still_being_evaluated_is_left_out_of_the_report(tmp_path):
 
 def test_reliability_counts_solved_seeds_and_takes_medians_over_them(tmp_path):
     """benchmarks.reliability on a folder of unevaluated cells: solved k of n per system and
-    variant, the unsolved seeds named, medians of episodes and wall over the solved only."""
+    variant, the unsolved seeds named, medians of episodes and wall over the solved only,
+    and where the wall time went (the stopping tests' share only where they were timed)."""
     from benchmarks.reliability import main, reliability_rows
 
-    def record(variant, seed, solved, episodes, wall):
-        return {
+    def record(variant, seed, solved, episodes, wall, tests_timed=True):
+        # 10 % GP fits, 60 % policy optimisation, 20 % stopping tests, 10 % the rest
+        row = {"gp_seconds": 0.1 * wall, "policy_seconds": 0.6 * wall}
+        r = {
             "algo": "pilco", "env_id": "pi_mdp/Pendulum-v0", "variant": variant, "seed": seed,
-            "solved": solved, "episodes": episodes, "train_wall_seconds": wall,
+            "solved": solved, "episodes": episodes, "train_wall_seconds": 0.8 * wall,
             "interaction_seconds": 4.0 * episodes, "final_success_strict": 1.0 if solved else 0.0,
-            "config": {"train": {"max_episodes": 16}},
+            "config": {"train": {"max_episodes": 16}}, "history": [row],
         }  # fmt: skip
+        if tests_timed:
+            row["test_seconds"] = 0.2 * wall
+            r.update(test_wall_seconds=0.2 * wall, wall_seconds=wall)
+        return r
 
     cells = [
         record("pi", 100, True, 3, 100.0),
         record("pi", 101, True, 7, 300.0),
         record("pi", 102, False, 16, 900.0),
-        record("natural", 100, True, 5, 200.0),
+        record("natural", 100, True, 5, 250.0, tests_timed=False),
     ]
     for r in cells:
         folder = tmp_path / "cells" / f"pendulum-pilco-{r['variant']}-seed{r['seed']}"
@@ -232,8 +239,15 @@ def test_reliability_counts_solved_seeds_and_takes_medians_over_them(tmp_path):
     pi = summary["pendulum/pi"]
     assert (pi["seeds"], pi["solved_seeds"]) == ([100, 101, 102], [100, 101])
     assert pi["median_episodes_to_solve"] == 5.0  # of 3 and 7: the failure's 16 is left out
-    assert pi["median_wall_seconds_to_solve"] == 200.0
+    assert pi["median_wall_seconds_to_solve"] == 200.0 and pi["wall_includes_tests"]
+    assert pi["time_split"] == pytest.approx({"gp": 0.1, "policy": 0.6, "test": 0.2, "other": 0.1})
+    natural = summary["pendulum/natural"]
+    # an older record timed the training alone: its wall is that, the tests' share unknown
+    assert natural["median_wall_seconds_to_solve"] == 200.0 and not natural["wall_includes_tests"]
+    assert natural["time_split"]["test"] is None
+    assert natural["time_split"]["policy"] == pytest.approx(0.75)
     rows = {r["variant"]: r for r in reliability_rows(summary)}
+    assert rows["pi"]["time: GP / policy / test / other (%)"] == "10 / 60 / 20 / 10"
     assert rows["pi"]["solved"] == "2 of 3" and rows["pi"]["unsolved seeds"] == "102"
     assert rows["natural"]["unsolved seeds"] == "—"
     with pytest.raises(SystemExit, match="no PILCO cell"):

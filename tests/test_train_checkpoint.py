@@ -75,6 +75,14 @@ def test_a_run_stopped_between_episodes_resumes_and_ends_as_the_whole_run(
     assert without_times(resumed["history"]) == without_times(whole["history"])
     assert resumed["command"] == whole["command"] and len(resumed["resumed_by"]) == 1
     assert "resumed_by" not in whole
+    # the times of both parts add up; the stopping tests are timed apart from the training
+    assert resumed["test_wall_seconds"] > 0
+    total = resumed["train_wall_seconds"] + resumed["test_wall_seconds"]
+    assert resumed["wall_seconds"] == pytest.approx(total)
+    assert resumed["history"][-1]["wall_seconds"] == pytest.approx(total)
+    assert sum(row.get("test_seconds", 0.0) for row in resumed["history"]) == pytest.approx(
+        resumed["test_wall_seconds"]
+    )
     assert not (tmp_path / "stopped" / CHECKPOINT).exists()  # gone with the run's own files
     a, b = (PiPILCO.load(tmp_path / f / "model.zip") for f in ("whole", "stopped"))
     np.testing.assert_array_equal(a.inputs, b.inputs)
