@@ -108,38 +108,71 @@ def minimise_lbfgs(
 
 
 def minimise_with_restarts(
-    minimise: Callable[[], dict[str, Any]],
+    minimise: Callable[[int], dict[str, Any]],
     params: Sequence[torch.Tensor],
     reinitialise: Callable[[], None],
     restarts: int,
+    iterations: int,
+    screen_iterations: int | None = None,
 ) -> dict[str, Any]:
     """Minimise from the current parameters, then from ``restarts`` fresh initialisations;
     keep the parameters of the lowest loss.
 
-    :param minimise: optimises ``params`` in place and returns :func:`minimise_lbfgs`'s dict.
+    With ``screen_iterations`` the fresh starts are screened: each is optimised for that
+    many iterations only, and the best of them alone goes on for the rest of the budget
+    before it is compared with the warm start. Screening costs
+    ``restarts * screen_iterations`` iterations instead of ``(restarts - 1) * iterations``.
+
+    :param minimise: ``minimise(iterations)`` optimises ``params`` in place and returns
+        :func:`minimise_lbfgs`'s dict.
     :param params: the parameters (restored in place when a restart does worse).
     :param reinitialise: draws fresh parameters in place.
     :param restarts: fresh initialisations to try.
+    :param iterations: the iterations of a full optimisation.
+    :param screen_iterations: iterations of each fresh start's screening (fewer than
+        ``iterations``), or None: each fresh start is optimised in full.
     :return: the best result, with ``seconds`` and ``nonfinite`` summed over all runs and
-        (with restarts) ``restart_losses``: the best loss of each run, the first one's first.
+        (with restarts) ``restart_losses``: the best loss of each run, the first one's first
+        (with screening, the screened loss of each fresh start but the continued one's, which
+        is its final loss), and with screening ``screened_losses``: each fresh start's loss
+        after its screening.
     """
-    result = minimise()
+    result = minimise(iterations)
     if restarts < 1:
         return result
     tried = [result["best_loss"]]
+    seconds, nonfinite = result["seconds"], result["nonfinite"]
+    warm = [p.detach().clone() for p in params]
+    fresh: list[tuple[dict[str, Any], list[torch.Tensor]]] = []
     for _ in range(restarts):
-        kept = [p.detach().clone() for p in params]
         reinitialise()
-        other = minimise()
+        other = minimise(iterations if screen_iterations is None else screen_iterations)
+        seconds, nonfinite = seconds + other["seconds"], nonfinite + other["nonfinite"]
+        fresh.append((other, [p.detach().clone() for p in params]))
         tried.append(other["best_loss"])
-        seconds = result["seconds"] + other["seconds"]
-        nonfinite = result["nonfinite"] + other["nonfinite"]
-        if other["best_loss"] < result["best_loss"]:
-            result = other
-        else:
-            with torch.no_grad():
-                for p, k in zip(params, kept, strict=True):
-                    p.copy_(k)
-        result = {**result, "seconds": seconds, "nonfinite": nonfinite}
-    result["restart_losses"] = tried
+    best = min(range(restarts), key=lambda i: fresh[i][0]["best_loss"])
+    other, other_params = fresh[best]
+    screened = None
+    if screen_iterations is not None:
+        screened = tried[1:]
+        _assign(params, other_params)
+        more = minimise(iterations - screen_iterations)
+        seconds, nonfinite = seconds + more["seconds"], nonfinite + more["nonfinite"]
+        other = {**more, "losses": other["losses"] + more["losses"]}
+        tried[1 + best] = other["best_loss"]
+        other_params = [p.detach().clone() for p in params]
+    if other["best_loss"] < result["best_loss"]:
+        result = other
+        _assign(params, other_params)
+    else:
+        _assign(params, warm)
+    result = {**result, "seconds": seconds, "nonfinite": nonfinite, "restart_losses": tried}
+    if screened is not None:
+        result["screened_losses"] = screened
     return result
+
+
+def _assign(params: Sequence[torch.Tensor], values: Sequence[torch.Tensor]) -> None:
+    with torch.no_grad():
+        for p, v in zip(params, values, strict=True):
+            p.copy_(v)

@@ -97,6 +97,7 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
         checkpoint: bool = False,
         angle_observations: Sequence[Sequence[int]] | None = None,
         policy_restarts: int = 0,
+        restart_screen_iterations: int | None = None,
         n_threads: int | None = 1,
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
@@ -338,21 +339,33 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
         """Optimise from the current policy, then from ``policy_restarts`` fresh random
         initialisations (drawn around all data so far); keep the best predicted return."""
         params = list(self.policy.parameters())
-        restarts = self.settings.policy_restarts
-        runs = iter(range(1, restarts + 2))
+        restarts, screen = self.settings.policy_restarts, self.settings.restart_screen_iterations
+        labels = [f"policy {k}/{restarts + 1}" for k in range(1, restarts + 2)]
+        if screen is not None and restarts:
+            labels = [labels[0], *(f"{x} (screening)" for x in labels[1:]), "best fresh policy"]
+        runs = iter(labels)
 
-        def minimise() -> dict[str, Any]:
-            return self._lbfgs_policy(f"policy {next(runs)}/{restarts + 1}")
+        def minimise(iterations: int) -> dict[str, Any]:
+            return self._lbfgs_policy(next(runs), iterations)
 
-        return minimise_with_restarts(minimise, params, self._initialise_policy, restarts)
+        return minimise_with_restarts(
+            minimise,
+            params,
+            self._initialise_policy,
+            restarts,
+            self.settings.policy_iterations,
+            screen if restarts else None,
+        )
 
-    def _lbfgs_policy(self, label: str = "policy") -> dict[str, Any]:
+    def _lbfgs_policy(self, label: str = "policy", iterations: int | None = None) -> dict[str, Any]:
         """L-BFGS on the predicted return; a NaN/inf objective restores the best parameters.
 
         :param label: name of this optimisation in the progress reports.
+        :param iterations: L-BFGS iterations (None: ``policy_iterations``).
         """
         progress = self._progress
-        iterations = self.settings.policy_iterations
+        if iterations is None:
+            iterations = self.settings.policy_iterations
         if progress is not None:
             progress.start_optimisation(label, max_evaluations(iterations))
         return minimise_lbfgs(

@@ -83,6 +83,11 @@ class PILCOSettings:
         best predicted return. Fresh starts get the optimisation out of local optima that warm
         starts keep it in (e.g. a cart-pole policy whose lengthscale for the angle grew so large
         that it ignores the angle); each costs one more optimisation.
+    :param restart_screen_iterations: with ``policy_restarts``, screen the fresh starts:
+        optimise each for this many L-BFGS iterations only, go on with the best of them for
+        the rest of ``policy_iterations`` and compare it with the warm start then. Three
+        restarts screened for 20 of 100 iterations cost 1.6 optimisations instead of 3.
+        None: every fresh start is optimised in full.
     :param n_threads: torch threads for :meth:`~pi_pilco.PiPILCO.learn` and
         :meth:`~pi_pilco.PiPILCO.predict_trajectory`, set for the call and restored
         afterwards (also on an exception); None leaves torch's setting alone. PILCO's small
@@ -107,6 +112,7 @@ class PILCOSettings:
     checkpoint: bool = False
     angle_observations: tuple[tuple[int, int], ...] | None = None
     policy_restarts: int = 0
+    restart_screen_iterations: int | None = None
     n_threads: int | None = 1
 
     def __post_init__(self) -> None:
@@ -137,6 +143,12 @@ class PILCOSettings:
         if not _is_int(self.policy_restarts) or self.policy_restarts < 0:
             raise ValueError(
                 f"policy_restarts must be an integer >= 0, got {self.policy_restarts!r}"
+            )
+        screen = self.restart_screen_iterations
+        if screen is not None and (not _is_int(screen) or not 1 <= screen < self.policy_iterations):
+            raise ValueError(
+                f"restart_screen_iterations must be an integer in [1, policy_iterations="
+                f"{self.policy_iterations}), or None, got {screen!r}"
             )
         threads = self.n_threads
         if threads is not None and (not _is_int(threads) or threads < 1):

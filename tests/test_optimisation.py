@@ -1,10 +1,16 @@
-"""minimise_lbfgs: the policy search's L-BFGS that keeps going past non-finite objectives."""
+"""minimise_lbfgs: the policy search's L-BFGS that keeps going past non-finite objectives;
+minimise_with_restarts: fresh starts, in full or screened."""
 
 import math
 
 import torch
 
-from pi_pilco.optimisation import MAX_NONFINITE_RESTARTS, minimise_lbfgs
+from pi_pilco.optimisation import (
+    MAX_NONFINITE_RESTARTS,
+    max_evaluations,
+    minimise_lbfgs,
+    minimise_with_restarts,
+)
 
 
 def test_converges_on_a_quadratic_and_reports_its_evaluations():
@@ -54,3 +60,57 @@ def test_on_evaluation_reports_each_finite_evaluation_and_changes_nothing():
     assert counts == sorted(set(counts)) and counts[-1] > len(seen)
     assert counts[-1] <= len(reported["losses"]) + reported["nonfinite"]
     assert all(b == min(reported["losses"][: i + 1]) for i, (_, _, b) in enumerate(seen))
+
+
+def _double_well(starts):
+    """x on f(x) = (x² - 1)² + 0.3 x: minima near -1 (the lower) and +1; fresh starts from
+    ``starts`` in turn. Returns the parameter, minimise(iterations), reinitialise, and the
+    iterations each minimise call was given."""
+    x = torch.tensor([0.0], dtype=torch.float64, requires_grad=True)
+    budgets = []
+    fresh = iter(starts)
+
+    def minimise(iterations):
+        budgets.append(iterations)
+        return minimise_lbfgs(lambda: ((x**2 - 1.0) ** 2 + 0.3 * x).sum(), [x], iterations)
+
+    def reinitialise():
+        with torch.no_grad():
+            x.fill_(next(fresh))
+
+    return x, minimise, reinitialise, budgets
+
+
+def test_restarts_keep_the_lowest_loss_and_restore_the_warm_start_when_it_wins():
+    x, minimise, reinitialise, budgets = _double_well([2.0, -2.0])
+    with torch.no_grad():
+        x.fill_(0.9)  # the warm start sits in the upper well
+    out = minimise_with_restarts(minimise, [x], reinitialise, 2, iterations=30)
+    assert budgets == [30, 30, 30]
+    assert float(x.detach()) < 0 and out["best_loss"] == min(out["restart_losses"])
+    assert out["restart_losses"][2] == out["best_loss"] < out["restart_losses"][0]
+    # the warm start in the lower well wins and is restored after the fresh ones
+    x, minimise, reinitialise, _ = _double_well([2.0])
+    with torch.no_grad():
+        x.fill_(-0.9)
+    out = minimise_with_restarts(minimise, [x], reinitialise, 1, iterations=30)
+    assert out["best_loss"] == out["restart_losses"][0] < out["restart_losses"][1]
+    loss = float(((x.detach() ** 2 - 1.0) ** 2 + 0.3 * x.detach()).sum())
+    assert loss == out["best_loss"]
+
+
+def test_screened_restarts_continue_only_the_best_fresh_start():
+    x, minimise, reinitialise, budgets = _double_well([1.5, -1.5, 3.0])
+    with torch.no_grad():
+        x.fill_(0.9)
+    out = minimise_with_restarts(minimise, [x], reinitialise, 3, iterations=30, screen_iterations=2)
+    # the warm start in full, three screenings, then the rest of the budget for one
+    assert budgets == [30, 2, 2, 2, 28]
+    screened = out["screened_losses"]
+    assert len(screened) == 3 and min(screened) == screened[1]  # the start in the lower well
+    # the continued start's final loss replaces its screened one and wins
+    assert out["restart_losses"][2] == out["best_loss"] <= screened[1]
+    assert out["restart_losses"][1::2] == [screened[0], screened[2]]
+    assert float(x.detach()) < 0
+    # the winner's trace holds its screening and its continuation
+    assert len(out["losses"]) > max_evaluations(2)

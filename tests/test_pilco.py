@@ -744,6 +744,22 @@ def test_policy_restarts_keep_the_best_policy():
         PiPILCO("RBFPolicy", pendulum(), policy_restarts=-1)
 
 
+def test_screened_restarts_in_training_and_their_bad_values():
+    model = small_model(
+        pendulum(), policy_restarts=2, policy_iterations=4, restart_screen_iterations=1
+    )
+    result = model.learn(STEPS)._optimise_policy()
+    assert len(result["screened_losses"]) == 2 and len(result["restart_losses"]) == 3
+    assert result["best_loss"] == min(result["restart_losses"])
+    with torch.no_grad():
+        loss = float(model.predict_trajectory()[2].sum())
+    assert loss == pytest.approx(result["best_loss"], rel=1e-9, abs=1e-12)
+    assert "restart_won" in model.history[-1]
+    for bad in (0, 4, 2.5, True):
+        with pytest.raises(ValueError, match=rf"restart_screen_iterations .* got {bad!r}"):
+            PiPILCO("RBFPolicy", pendulum(), policy_iterations=4, restart_screen_iterations=bad)
+
+
 def test_save_load_keeps_angles_and_restarts(tmp_path):
     # training after a load must go on with the same settings
     model = small_model(
