@@ -86,7 +86,7 @@ class PILCOSettings:
     :param restart_screen_iterations: with ``policy_restarts``, screen the fresh starts:
         optimise each for this many L-BFGS iterations only, go on with the best of them for
         the rest of ``policy_iterations`` and compare it with the warm start then. Three
-        restarts screened for 20 of 100 iterations cost 1.6 optimisations instead of 3.
+        restarts screened for 20 of 100 iterations cost 1.4 optimisations instead of 3.
         None: every fresh start is optimised in full.
     :param n_threads: torch threads for :meth:`~pi_pilco.PiPILCO.learn` and
         :meth:`~pi_pilco.PiPILCO.predict_trajectory`, set for the call and restored
