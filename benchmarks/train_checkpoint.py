@@ -6,7 +6,7 @@ would: the checkpoint holds the model (data, GP, policy, its own random streams)
 other random stream the run draws from (the env's resets, numpy's and torch's global ones).
 
 A checkpoint is resumed only by the run that wrote it: the same env, variant, seed, config,
-context and code revision. Anything else is refused by name, since PILCO runs change with
+context and commit of the code. Anything else is refused by name, since PILCO runs change with
 any change of the code, and a run that mixed two revisions would be reproducible at neither.
 """
 
@@ -46,7 +46,9 @@ def run_identity(
         "seed": seed,
         "config": json.loads(json.dumps(cfg)),  # as it reads back from JSON
         "context": context,
-        "git": git_revision(),
+        # the commit, not whether the work tree had changes: a study's own result files
+        # change the tree while it runs
+        "git": git_revision().removesuffix("+dirty"),
     }
 
 
