@@ -19,6 +19,7 @@ from benchmarks.train_checkpoint import CHECKPOINT
 __all__ = [
     "ESTIMATOR_SETTINGS",
     "cell_context_estimator",
+    "cell_env",
     "evaluate_cell",
     "load_cell_policy",
     "run_cell",
@@ -61,6 +62,21 @@ def cell_context_estimator(
     )
 
 
+def cell_env(cell: Cell) -> tuple[Any, Any]:
+    """The env a cell trains on at its nominal context, and its Π transform (None for a
+    natural or randomised cell): the cell's env wrapped in :class:`~pi_mdp.PiMDPWrapper` for
+    a ``pi`` cell."""
+    import gymnasium as gym
+
+    import pi_mdp
+
+    env = gym.make(cell.env_id)
+    if cell.variant != "pi":
+        return env, None
+    wrapped = pi_mdp.PiMDPWrapper(env)
+    return wrapped, wrapped.transform
+
+
 def load_cell_policy(cell: Cell, folder: Path) -> tuple[Callable[..., Any], Any, int]:
     """Batched policy, its Π transform (or None) and control interval, from a trained cell.
 
@@ -69,17 +85,9 @@ def load_cell_policy(cell: Cell, folder: Path) -> tuple[Callable[..., Any], Any,
         ``policy.json``).
     :raises ConfigError: if there is no model or it is not the cell's.
     """
-    import gymnasium as gym
-
-    import pi_mdp
     from benchmarks.evaluation import policy_fn_of
-    from pi_mdp import PiTransform
 
-    transform = None
-    env = gym.make(cell.env_id)
-    if cell.variant == "pi":
-        transform = PiTransform(env.unwrapped.metadata["units"])
-        env = pi_mdp.PiMDPWrapper(env)
+    env, transform = cell_env(cell)
     # the model must be the cell's: a natural model in a Π cell would be evaluated as a Π
     # policy without a word, so it is checked against the variant's env (units and spaces)
     if cell.algo == "pilco":

@@ -28,6 +28,23 @@ class Cell:
     def env_id(self) -> str:
         return SYSTEMS[self.system]
 
+    @classmethod
+    def from_key(cls, key: str) -> Cell:
+        """The cell of a key such as ``cartpole-pilco-pi-seed3`` (see :attr:`key`).
+
+        :raises ConfigError: for a key of another form or an unknown system.
+        """
+        parts = key.split("-")
+        if len(parts) != 4 or not parts[3].startswith("seed") or not parts[3][4:].isdigit():
+            raise ConfigError(
+                f"cell key {key!r} is not of the form <system>-<algo>-<variant>-seed<n>"
+            )
+        if parts[0] not in SYSTEMS:
+            raise ConfigError(
+                f"cell key {key!r}: unknown system {parts[0]!r}; one of {sorted(SYSTEMS)}"
+            )
+        return cls(parts[0], parts[1], parts[2], int(parts[3][4:]))
+
 
 def cells_of(study: dict[str, Any], only: dict[str, str] | None = None) -> list[Cell]:
     """All cells of a study config, in a deterministic order (seed-major, so that an

@@ -116,6 +116,12 @@ class EnvCost:
         k_inv = self.to_natural
         return m * k_inv, S * torch.outer(k_inv, k_inv)
 
+    def pointwise_cost(self, obs: torch.Tensor) -> torch.Tensor:
+        """``1 - reward`` at each of a batch of observations ``(N, D)`` in model units: the
+        saturating cost without expectation, for particles."""
+        d = obs * self.to_natural - self.target
+        return 1.0 - torch.exp(-0.5 * ((d @ self.weight) * d).sum(-1))
+
     def exploring_cost(self, m: torch.Tensor, S: torch.Tensor, b: float) -> torch.Tensor:
         """``E[c] + b·std[c]`` (PILCO's exploration term, MATLAB PILCO's ``cost.expl``):
         ``b < 0`` rewards uncertainty about the cost (a state distribution spread across the

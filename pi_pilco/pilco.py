@@ -35,6 +35,7 @@ from pi_pilco.env_interface import (
 from pi_pilco.gp import GPDynamicsModel
 from pi_pilco.moments import gp_moment_match, rollout
 from pi_pilco.optimisation import max_evaluations, minimise_lbfgs, minimise_with_restarts
+from pi_pilco.particles import ParticleNoise, particle_rollout
 from pi_pilco.policies import LinearPolicy, PILCOPolicy, RBFPolicy, make_policy
 from pi_pilco.progress import Progress, progress_bars
 from pi_pilco.rollouts import Actor, random_actor, run_episode, sample_resets
@@ -52,7 +53,8 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
 
     The loop of ``learn``: ``n_random_episodes`` episodes with random actions, then per
     iteration: fit the GP on all data, optimise the policy on the predicted return over
-    ``horizon`` model steps with analytic moment matching, run one real episode with the policy
+    ``horizon`` model steps with analytic moment matching (or particles:
+    ``propagation="particles"``), run one real episode with the policy
     and add it to the data. ``total_timesteps`` counts real env steps.
 
     The algorithm settings (``horizon`` to ``n_threads`` below) are the fields of
@@ -98,6 +100,8 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
         angle_observations: Sequence[Sequence[int]] | None = None,
         policy_restarts: int = 0,
         restart_screen_iterations: int | None = None,
+        propagation: str = "moments",
+        n_particles: int = 100,
         n_threads: int | None = 1,
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
@@ -146,6 +150,8 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
         self.training_context: dict[str, float] | None = None
         # progress reports of the learn in progress (None outside learn)
         self._progress: Progress | None = None
+        #: seed of the particles' base noise of the last policy optimisation (particles only)
+        self.particle_seed: int | None = None
         if _init_setup_model:
             self._setup_model()
 
@@ -310,22 +316,51 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         if self.init_mean is None or self.init_cov is None or self.cost is None:
             raise RuntimeError("call learn() first: the model has no data or no env")
+        horizon = horizon or self.settings.horizon
+        b = self.settings.cost_exploration if exploration else 0.0
+        if self.settings.propagation == "particles":
+            return self._particle_trajectory(horizon, b)
         dynamics = partial(gp_moment_match, self.dynamics.moment_params())
         cost: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] = self.cost.expected_cost
-        if exploration and self.settings.cost_exploration != 0.0:
-            cost = partial(self.cost.exploring_cost, b=self.settings.cost_exploration)
+        if b != 0.0:
+            cost = partial(self.cost.exploring_cost, b=b)
         means, covs, costs = rollout(
             self.init_mean,
             self.init_cov,
             self.policy.moment_match,
             dynamics,
-            horizon or self.settings.horizon,
+            horizon,
             cost,
             self.settings.checkpoint,
             self.angle_layout,
         )
         assert costs is not None
         return means, covs, costs
+
+    def _particle_trajectory(
+        self, horizon: int, b: float
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The particles' means, covariances and mean costs (+ ``b`` times their std)."""
+        assert self.init_mean is not None and self.init_cov is not None and self.cost is not None
+        seed = self.particle_seed if self.particle_seed is not None else (self.seed or 0)
+        noise = ParticleNoise(seed, self.settings.n_particles, self.state_dim)
+        states, costs = particle_rollout(
+            self.init_mean,
+            self.init_cov,
+            self.policy,
+            self.dynamics.moment_params(),
+            horizon,
+            noise,
+            self.cost.pointwise_cost,
+            self.angle_layout,
+        )
+        assert costs is not None
+        centred = states - states.mean(1, keepdim=True)
+        covs = centred.mT @ centred / (states.shape[1] - 1)
+        expected = costs.mean(1)
+        if b != 0.0:
+            expected = expected + b * costs.std(1).clamp_min(1e-12)
+        return states.mean(1), covs, expected
 
     def _initialise_policy(self) -> None:
         # relative to the data's spread, so that natural and Π units start alike
@@ -338,6 +373,9 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
     def _optimise_policy(self) -> dict[str, Any]:
         """Optimise from the current policy, then from ``policy_restarts`` fresh random
         initialisations (drawn around all data so far); keep the best predicted return."""
+        if self.settings.propagation == "particles":
+            # fresh base noise for this optimisation, fixed during it (a deterministic objective)
+            self.particle_seed = int(torch.randint(0, 2**62, (1,), generator=self._torch_gen))
         params = list(self.policy.parameters())
         restarts, screen = self.settings.policy_restarts, self.settings.restart_screen_iterations
         labels = [f"policy {k}/{restarts + 1}" for k in range(1, restarts + 2)]

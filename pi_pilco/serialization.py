@@ -79,6 +79,7 @@ def save_model(model: PiPILCO, path: str | Path) -> None:
         "policy_initialised": model._policy_initialised,
         # so that training goes on where it stopped instead of replaying the random streams
         "rng_state": model._np_rng.bit_generator.state,
+        "particle_seed": model.particle_seed,
         "history": model.history,
     }
     tensors = {f"policy.{k}": v.detach().contiguous() for k, v in model.policy.state_dict().items()}
@@ -282,6 +283,11 @@ def load_model(
                 f"{path}: field 'rng_state' is not a numpy {kind} state "
                 f"({type(err).__name__}: {err})"
             ) from err
+    particle_seed = settings.get("particle_seed")
+    bad = isinstance(particle_seed, bool) or not isinstance(particle_seed, int | None)
+    if bad or (particle_seed is not None and particle_seed < 0):
+        raise ModelFileError(f"{path}: field 'particle_seed' must be an integer >= 0 or null")
+    model.particle_seed = particle_seed
     model.num_timesteps = _count(settings, "num_timesteps", path)
     model.n_episodes = _count(settings, "n_episodes", path)
     # files without the flag: the policy was initialised once a learned episode ran

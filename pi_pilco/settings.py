@@ -18,7 +18,10 @@ import numpy as np
 
 from pi_pilco.angles import angle_pairs
 
-__all__ = ["PILCOSettings", "SettingsAttributes"]
+__all__ = ["PROPAGATIONS", "PILCOSettings", "SettingsAttributes"]
+
+#: the ways of computing the predicted return (:attr:`PILCOSettings.propagation`)
+PROPAGATIONS = ("moments", "particles")
 
 
 def _is_int(value: Any) -> bool:
@@ -88,6 +91,13 @@ class PILCOSettings:
         the rest of ``policy_iterations`` and compare it with the warm start then. Three
         restarts screened for 20 of 100 iterations cost 1.4 optimisations instead of 3.
         None: every fresh start is optimised in full.
+    :param propagation: how the predicted return is computed: ``"moments"``, PILCO's analytic
+        moment matching (one Gaussian per step), or ``"particles"``, MC-PILCO's estimator
+        (``n_particles`` states sampled through the GP by reparameterisation, the cost at each;
+        see :mod:`pi_pilco.particles`). The particles' base noise is drawn afresh for each
+        policy optimisation and held fixed during it, so that L-BFGS sees a deterministic
+        objective.
+    :param n_particles: number of particles of ``propagation="particles"``.
     :param n_threads: torch threads for :meth:`~pi_pilco.PiPILCO.learn` and
         :meth:`~pi_pilco.PiPILCO.predict_trajectory`, set for the call and restored
         afterwards (also on an exception); None leaves torch's setting alone. PILCO's small
@@ -113,6 +123,8 @@ class PILCOSettings:
     angle_observations: tuple[tuple[int, int], ...] | None = None
     policy_restarts: int = 0
     restart_screen_iterations: int | None = None
+    propagation: str = "moments"
+    n_particles: int = 100
     n_threads: int | None = 1
 
     def __post_init__(self) -> None:
@@ -150,6 +162,12 @@ class PILCOSettings:
                 f"restart_screen_iterations must be an integer in [1, policy_iterations="
                 f"{self.policy_iterations}), or None, got {screen!r}"
             )
+        if self.propagation not in PROPAGATIONS:
+            raise ValueError(
+                f"propagation must be one of {list(PROPAGATIONS)}, got {self.propagation!r}"
+            )
+        if not _is_int(self.n_particles) or self.n_particles < 2:
+            raise ValueError(f"n_particles must be an integer >= 2, got {self.n_particles!r}")
         threads = self.n_threads
         if threads is not None and (not _is_int(threads) or threads < 1):
             raise ValueError(

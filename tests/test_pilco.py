@@ -333,6 +333,9 @@ def _poke(key, index, value):
         ("episodes_neg", lambda s: s.update(n_episodes=-1), None, "'n_episodes' must be"),
         ("flag", lambda s: s.update(policy_initialised="yes"), None, "'policy_initialised'"),
         ("history", lambda s: s.update(history=3), None, "'history' must be a list"),
+        ("seed_text", lambda s: s.update(particle_seed="1"), None, "'particle_seed' must be"),
+        ("seed_neg", lambda s: s.update(particle_seed=-2), None, "'particle_seed' must be"),
+        ("seed_bool", lambda s: s.update(particle_seed=True), None, "'particle_seed' must be"),
         ("torch_rng", None, lambda t: t.update({"rng.torch": torch.zeros(3)}), "'rng.torch'"),
     ],
 )

@@ -19,12 +19,12 @@ import time
 from pathlib import Path
 from typing import Any, cast
 
-import gymnasium as gym
 import torch
 from stable_baselines3.common.logger import configure
 
-import pi_mdp
 from benchmarks._io import command_line, machine, write_json_atomic
+from benchmarks.cell_run import cell_env
+from benchmarks.cells import Cell
 from benchmarks.evaluation import evaluate, policy_fn_of
 from pi_pilco import PiPILCO
 from pi_pilco.gp import GPDynamicsModel
@@ -70,11 +70,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, help="also write the results as JSON into this folder")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    env: gym.Env[Any, Any] = gym.make(ENV_ID)
-    transform = None
-    if "-pi-" in args.cell:
-        wrapped = pi_mdp.PiMDPWrapper(env)
-        env, transform = wrapped, wrapped.transform
+    env, transform = cell_env(Cell.from_key(args.cell))
     path = args.study / "cells" / args.cell / "model.zip"
     nominal = [cast(Any, env.unwrapped).get_context()]
     rows: list[dict[str, Any]] = []
