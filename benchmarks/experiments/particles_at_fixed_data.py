@@ -5,7 +5,8 @@ Loads a PILCO model file (a study cell's ``model.zip`` or a run's ``checkpoint/m
 keeps its first ``n`` transitions and refits its GP (with the model's own GP settings), then
 optimises the same policy with ``propagation="moments"`` and with ``"particles"`` at each of
 ``--particles``: a fresh random policy of ``--policy-seed``, or with ``--warm`` the model's own.
-Per run: the optimisation's evaluations and seconds, the predicted return under moment
+``--cost-width`` optimises a wider (or narrower) saturating cost than the env's reward. Per
+run: the optimisation's evaluations and seconds, the predicted return under moment
 matching and under 1000 particles, and strict success and mean return on ``--episodes`` real
 10 s episodes at the nominal context (start states of seed 999, not the evaluation's). Run
 from the repository root::
@@ -59,6 +60,12 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=100, help="real evaluation episodes")
     parser.add_argument("--policy-seed", type=int, default=0, help="seed of the fresh policy")
     parser.add_argument("--warm", action="store_true", help="start from the model's policy")
+    parser.add_argument(
+        "--cost-width",
+        type=float,
+        help="optimise a saturating cost of this width in pole lengths (the env's: 0.5); the "
+        "real returns stay the env's",
+    )
     parser.add_argument("--out", type=Path, help="also write the results as JSON into this folder")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -66,6 +73,11 @@ def main() -> None:
     env, transform = cell_env(cell)
     base = PiPILCO.load(args.model, env=env, policy_iterations=args.iterations)
     base.set_logger(configure(None, ["stdout"]))
+    if args.cost_width is not None:
+        width = cast(Any, env.unwrapped).cost_width
+        weight = cast(Any, env.unwrapped).reward_weight * (width / args.cost_width) ** 2
+        base.settings = base.settings.replace(cost_weight=weight.tolist())
+        base._set_cost()
     base.inputs, base.targets = base.inputs[: args.n], base.targets[: args.n]
     fit_start = time.perf_counter()
     base.dynamics.fit(base.inputs, base.targets, iterations=base.gp_iterations)
@@ -113,6 +125,8 @@ def main() -> None:
         print(row, flush=True)
     if args.out:
         start = "warm" if args.warm else f"policy{args.policy_seed}"
+        if args.cost_width is not None:
+            start += f"_width{args.cost_width:g}"
         write_json_atomic(
             args.out / f"particles_{args.cell}_n{args.n}_{start}.json",
             {"command": command_line(), "machine": machine(), "rows": rows},
