@@ -202,3 +202,26 @@ def test_bad_propagation_settings_are_named(kwargs, named):
     with pytest.raises(ValueError, match=named) as err:
         PiPILCO("RBFPolicy", env, **kwargs)
     assert repr(next(iter(v for k, v in kwargs.items() if k == named))) in str(err.value)
+
+
+def test_particle_exploration_term_is_b_times_the_particles_cost_std():
+    env = pi_mdp.PiMDPWrapper(gym.make("pi_mdp/Pendulum-v0"))
+    kwargs = dict(propagation="particles", n_particles=32, policy_kwargs={"n_basis": 5}, **FAST)
+    model = PiPILCO("RBFPolicy", env, seed=4, cost_exploration=-0.2, **kwargs)
+    model.learn(30)
+    with torch.no_grad():
+        plain = model.predict_trajectory()[2]
+        exploring = model.predict_trajectory(exploration=True)[2]
+        noise = ParticleNoise(model.particle_seed, 32, model.state_dim)
+        _, costs = particle_rollout(
+            model.init_mean,
+            model.init_cov,
+            model.policy,
+            model.dynamics.moment_params(),
+            model.horizon,
+            noise,
+            model.cost.pointwise_cost,
+        )
+    torch.testing.assert_close(plain, costs.mean(1), rtol=1e-12, atol=0)
+    torch.testing.assert_close(exploring, costs.mean(1) - 0.2 * costs.std(1), rtol=1e-12, atol=0)
+    assert float((exploring - plain).abs().max()) > 0
