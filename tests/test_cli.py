@@ -26,6 +26,9 @@ TINY_PILCO = {
         "horizon": 5,
         "action_repeat": 2,
         "policy_iterations": 2,
+        # one full restart: the pendulum config's screening at 20 needs more iterations
+        "policy_restarts": 1,
+        "restart_screen_iterations": None,
         "gp_iterations": 3,
         "initial_state_samples": 10,
         "policy_kwargs": {"n_basis": 4},

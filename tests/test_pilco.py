@@ -796,9 +796,9 @@ def _strict_success(model, env, n_starts=20):
     return solved / n_starts
 
 
-#: a run that solves the swing-up (natural PILCO, seed 2: strict success 19/20 after 4 episodes;
-#: seed 0 had not solved it after 4)
-SOLVE_PI, SOLVE_SEED, SOLVE_EPISODES = False, 2, 4
+#: a run that solves the swing-up (natural PILCO, tuning seed 104: strict success 0.99 on the
+#: stopping test after 4 episodes)
+SOLVE_PI, SOLVE_SEED, SOLVE_EPISODES = False, 104, 4
 
 
 @pytest.mark.slow
@@ -813,7 +813,8 @@ def test_pilco_solves_the_pendulum_swing_up():
         seed=SOLVE_SEED,
         horizon=40,
         action_repeat=2,
-        policy_restarts=1,
+        policy_restarts=3,
+        restart_screen_iterations=20,
         policy_kwargs={"n_basis": 30},
         policy_iterations=100,
         gp_iterations=100,

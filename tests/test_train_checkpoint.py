@@ -17,6 +17,7 @@ TINY = {
         "horizon": 5,
         "action_repeat": 2,
         "policy_iterations": 3,
+        "restart_screen_iterations": 1,  # screened restarts resume too
         "gp_iterations": 3,
         "initial_state_samples": 10,
         "policy_kwargs": {"n_basis": 4},
