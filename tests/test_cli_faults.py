@@ -13,8 +13,10 @@ import yaml
 from test_cli import tiny_study
 
 from benchmarks import _io
+from benchmarks.cells import Cell
 from benchmarks.cli import main
 from benchmarks.locks import cell_lock
+from benchmarks.registry import ConfigError
 
 PAPER = Path(__file__).resolve().parent.parent / "benchmarks" / "results" / "paper"
 
@@ -211,3 +213,18 @@ def test_a_sweep_beside_another_says_the_study_is_incomplete(tmp_path, capsys):
     )
     assert (root / "report" / "summary.md").exists()  # the finished cells are reported
     assert "skipped: pendulum-pilco-natural-seed0 is being run" in capsys.readouterr().err
+
+
+def test_a_cell_key_gives_its_cell_and_a_bad_key_is_named():
+    cell = Cell.from_key("cartpole-pilco-pi-seed103")
+    assert cell == Cell("cartpole", "pilco", "pi", 103)
+    assert Cell.from_key(cell.key) == cell
+    for bad, named in (
+        ("cartpole-pilco-pi", "is not of the form"),
+        ("cartpole-pilco-pi-103", "is not of the form"),
+        ("cartpole-pilco-pi-seedx", "is not of the form"),
+        ("acrobot-pilco-pi-seed0", "unknown system 'acrobot'"),
+    ):
+        with pytest.raises(ConfigError, match=named) as err:
+            Cell.from_key(bad)
+        assert repr(bad) in str(err.value)

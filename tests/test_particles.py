@@ -113,6 +113,8 @@ def test_fixed_noise_gives_a_deterministic_differentiable_rollout():
     short = particle_rollout(m, S, policy, params, 3, ParticleNoise(3, 64, 2))[0]
     long = particle_rollout(m, S, policy, params, 6, ParticleNoise(3, 64, 2))[0]
     assert torch.equal(short, long[:4])
+    with pytest.raises(ValueError, match="state_dim=3"):
+        particle_rollout(m, S, policy, params, 2, ParticleNoise(3, 64, 3))
 
 
 def test_observations_of_states_put_cos_and_sin_where_the_env_has_them():
