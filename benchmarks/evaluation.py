@@ -27,6 +27,7 @@ __all__ = [
     "EvalResult",
     "PolicyFn",
     "evaluate",
+    "pilco_success_at",
     "policy_fn_of",
     "success_of",
 ]
@@ -117,6 +118,39 @@ def policy_fn_of(model: Any) -> PolicyFn:
 
         return pilco
     return lambda obs: model.predict(obs.astype(np.float32), deterministic=True)[0]
+
+
+def pilco_success_at(
+    model: Any,
+    env_id: str,
+    context: Mapping[str, float],
+    n_episodes: int,
+    seed: int,
+    steps: int,
+    transform: PiTransform | None,
+) -> dict[str, float]:
+    """Success rates and mean return of a PiPILCO model's policy at one context (the summary
+    row of :func:`evaluate`), with its actions held for its ``action_repeat``: PILCO's
+    stopping test, and the check of the experiments at fixed data.
+
+    :param model: a PiPILCO model.
+    :param env_id: its contextual env.
+    :param context: the context (partial dicts are completed with nominal values).
+    :param n_episodes: episodes. :param seed: seed of their initial states.
+    :param steps: env steps per episode.
+    :param transform: the Π transform if the model is a Π model, else None.
+    """
+    result = evaluate(
+        policy_fn_of(model),
+        env_id,
+        [context],
+        n_episodes=n_episodes,
+        seed=seed,
+        steps=steps,
+        control_interval=model.action_repeat,
+        transform=transform,
+    )
+    return result.summary()[0]
 
 
 def evaluate(

@@ -63,7 +63,7 @@ def train_pilco(
     import torch
 
     import pi_mdp
-    from benchmarks.evaluation import evaluate, policy_fn_of
+    from benchmarks.evaluation import pilco_success_at
     from benchmarks.train_checkpoint import (
         load_checkpoint,
         remove_checkpoint,
@@ -96,7 +96,7 @@ def train_pilco(
         commands = [*progress["commands"], command_line()]
         print(f"{log_prefix}resumed after episode {len(episodes)} ({train_seconds:.0f} s)")
     transform = cast(pi_mdp.PiMDPWrapper, env).transform if variant == "pi" else None
-    nominal = [cast(Any, env.unwrapped).get_context()]
+    nominal = cast(Any, env.unwrapped).get_context()
     ev, tr = cfg["eval"], cfg["train"]
     stop_seed = tr.get("stop_seed", ev["seed"])
     solved_at = None
@@ -111,17 +111,11 @@ def train_pilco(
         row: dict[str, Any] = dict(model.history[-1])
         if episode > model.n_random_episodes:
             test_start = time.perf_counter()
-            res = evaluate(
-                policy_fn_of(model),
-                env_id,
-                nominal,
-                n_episodes=ev["n_episodes"],
-                seed=stop_seed,
-                steps=ev["steps"],
-                control_interval=model.action_repeat,
-                transform=transform,
+            row.update(
+                pilco_success_at(
+                    model, env_id, nominal, ev["n_episodes"], stop_seed, ev["steps"], transform
+                )
             )
-            row.update(res.summary()[0])
             row["test_seconds"] = time.perf_counter() - test_start
             test_seconds += row["test_seconds"]
             # learn() dumped this episode's logs at num_timesteps: dump the test at that step
@@ -156,7 +150,7 @@ def train_pilco(
         "config": cfg,
         "variant": variant,
         "seed": seed,
-        "context": nominal[0],
+        "context": nominal,
         "stop_seed": stop_seed,
         "solved": solved_at is not None,
         "episodes": solved_at or len(episodes),

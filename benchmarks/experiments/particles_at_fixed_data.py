@@ -29,7 +29,7 @@ from stable_baselines3.common.logger import configure
 from benchmarks._io import command_line, machine, write_json_atomic
 from benchmarks.cell_run import cell_env
 from benchmarks.cells import Cell
-from benchmarks.evaluation import evaluate, policy_fn_of
+from benchmarks.evaluation import pilco_success_at
 from pi_pilco import PiPILCO
 
 
@@ -86,7 +86,7 @@ def main() -> None:
         base._torch_gen.manual_seed(args.policy_seed)  # the same fresh policy for every run
         base._initialise_policy()
     start_policy = copy.deepcopy(base.policy.state_dict())
-    nominal = [cast(Any, env.unwrapped).get_context()]
+    nominal = cast(Any, env.unwrapped).get_context()
     runs: list[tuple[str, int]] = [] if args.skip_moments else [("moments", 0)]
     runs += [("particles", n) for n in args.particles]
     rows: list[dict[str, Any]] = []
@@ -99,16 +99,7 @@ def main() -> None:
         base.particle_seed = args.policy_seed  # the same fixed noise at each particle count
         result = base._lbfgs_policy()
         moments_return, particles_return = predicted_returns(base)
-        res = evaluate(
-            policy_fn_of(base),
-            cell.env_id,
-            nominal,
-            n_episodes=args.episodes,
-            seed=999,
-            steps=200,
-            control_interval=base.action_repeat,
-            transform=transform,
-        ).summary()[0]
+        res = pilco_success_at(base, cell.env_id, nominal, args.episodes, 999, 200, transform)
         row = {
             "propagation": propagation,
             "n_particles": n_particles or None,

@@ -21,7 +21,7 @@ from stable_baselines3.common.logger import configure
 from benchmarks._io import command_line, machine, write_json_atomic
 from benchmarks.cell_run import cell_env
 from benchmarks.cells import Cell
-from benchmarks.evaluation import evaluate, policy_fn_of
+from benchmarks.evaluation import pilco_success_at
 from pi_pilco import PiPILCO
 
 ENV_ID = "pi_mdp/CartpoleSwingup-v0"
@@ -46,22 +46,12 @@ def main() -> None:
     model.set_logger(configure(None, ["stdout"]))
     model.inputs, model.targets = model.inputs[: args.n], model.targets[: args.n]
     model.dynamics.fit(model.inputs, model.targets, iterations=model.gp_iterations)
-    nominal = [cast(Any, env.unwrapped).get_context()]
+    nominal = cast(Any, env.unwrapped).get_context()
     rows = []
     for start in range(args.starts):
         model._initialise_policy()
         result = model._lbfgs_policy()
-        res = evaluate(
-            policy_fn_of(model),
-            ENV_ID,
-            nominal,
-            n_episodes=20,
-            seed=12345,
-            steps=200,
-            control_interval=model.action_repeat,
-            transform=transform,
-        )
-        row = res.summary()[0]
+        row = pilco_success_at(model, ENV_ID, nominal, 20, 12345, 200, transform)
         predicted = model.horizon - result["best_loss"]
         print(
             f"start {start}: predicted return {predicted:.1f} "

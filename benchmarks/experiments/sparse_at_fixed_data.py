@@ -25,7 +25,7 @@ from stable_baselines3.common.logger import configure
 from benchmarks._io import command_line, machine, write_json_atomic
 from benchmarks.cell_run import cell_env
 from benchmarks.cells import Cell
-from benchmarks.evaluation import evaluate, policy_fn_of
+from benchmarks.evaluation import pilco_success_at
 from pi_pilco import PiPILCO
 from pi_pilco.gp import GPDynamicsModel
 
@@ -72,7 +72,7 @@ def main() -> None:
     torch.set_num_threads(1)
     env, transform = cell_env(Cell.from_key(args.cell))
     path = args.study / "cells" / args.cell / "model.zip"
-    nominal = [cast(Any, env.unwrapped).get_context()]
+    nominal = cast(Any, env.unwrapped).get_context()
     rows: list[dict[str, Any]] = []
     dense: GPDynamicsModel | None = None
     for inducing in [None, *args.inducing]:
@@ -91,16 +91,7 @@ def main() -> None:
         model._initialise_policy()
         step_seconds = value_and_grad_seconds(model)
         result = model._lbfgs_policy()
-        res = evaluate(
-            policy_fn_of(model),
-            ENV_ID,
-            nominal,
-            n_episodes=args.episodes,
-            seed=999,
-            steps=200,
-            control_interval=model.action_repeat,
-            transform=transform,
-        ).summary()[0]
+        res = pilco_success_at(model, ENV_ID, nominal, args.episodes, 999, 200, transform)
         row = {
             "gp": "dense" if inducing is None else f"sparse M={inducing}",
             "gp_points": int(model.dynamics.moment_params().X.shape[0]),
