@@ -99,14 +99,14 @@ def particle_rollout(
     eps0, eps = noise.draw(horizon)
     z = m0 + eps0 @ _sqrt_psd(S0).mT
     states, costs = [z], []
+    o = observations_of_states(z, layout)
     for t in range(horizon):
-        o = observations_of_states(z, layout)
-        u = policy(o)
-        mean, var = predictive(dynamics, torch.cat([o, u], 1))  # (D, N) each
+        mean, var = predictive(dynamics, torch.cat([o, policy(o)], 1))  # (D, N) each
         z = z + (mean + var.clamp_min(_VAR_FLOOR).sqrt() * eps[t].mT).mT
+        o = observations_of_states(z, layout)  # the cost's and the next step's policy input
         states.append(z)
         if cost is not None:
-            costs.append(cost(observations_of_states(z, layout)))
+            costs.append(cost(o))
     return torch.stack(states), (torch.stack(costs) if cost is not None else None)
 
 

@@ -137,20 +137,26 @@ def test_the_pointwise_cost_is_the_expected_cost_of_a_point():
     assert float(model.cost.pointwise_cost(obs[2:])) < 1e-12  # upright at rest: no cost
 
 
+def trained_particle_model(env, seed, n_particles, **kwargs):
+    """A small PiPILCO with particles after 1 random and 2 learned episodes."""
+    model = PiPILCO(
+        "RBFPolicy",
+        env,
+        seed=seed,
+        propagation="particles",
+        n_particles=n_particles,
+        policy_kwargs={"n_basis": 5},
+        **FAST,
+        **kwargs,
+    )
+    return model.learn(30)
+
+
 @pytest.mark.parametrize("pi", [True, False])
 def test_pilco_trains_with_particles_and_round_trips(tmp_path, pi):
     env = gym.make("pi_mdp/Pendulum-v0")
     env = pi_mdp.PiMDPWrapper(env) if pi else env
-    model = PiPILCO(
-        "RBFPolicy",
-        env,
-        seed=2,
-        propagation="particles",
-        n_particles=16,
-        policy_kwargs={"n_basis": 5},
-        **FAST,
-    )
-    model.learn(30)
+    model = trained_particle_model(env, seed=2, n_particles=16)
     assert [h["episodes"] for h in model.history] == [1, 2, 3]
     assert model.particle_seed is not None
     seed_after_first = model.history[1]["predicted_return"]
@@ -172,17 +178,7 @@ def test_pilco_trains_with_particles_and_round_trips(tmp_path, pi):
 def test_particle_training_is_deterministic_under_a_seed():
     def run():
         env = pi_mdp.PiMDPWrapper(gym.make("pi_mdp/Pendulum-v0"))
-        model = PiPILCO(
-            "RBFPolicy",
-            env,
-            seed=7,
-            propagation="particles",
-            n_particles=8,
-            policy_kwargs={"n_basis": 5},
-            **FAST,
-        )
-        model.learn(30)
-        return model
+        return trained_particle_model(env, seed=7, n_particles=8)
 
     a, b = run(), run()
     assert a.particle_seed == b.particle_seed
@@ -208,9 +204,7 @@ def test_bad_propagation_settings_are_named(kwargs, named):
 
 def test_particle_exploration_term_is_b_times_the_particles_cost_std():
     env = pi_mdp.PiMDPWrapper(gym.make("pi_mdp/Pendulum-v0"))
-    kwargs = dict(propagation="particles", n_particles=32, policy_kwargs={"n_basis": 5}, **FAST)
-    model = PiPILCO("RBFPolicy", env, seed=4, cost_exploration=-0.2, **kwargs)
-    model.learn(30)
+    model = trained_particle_model(env, seed=4, n_particles=32, cost_exploration=-0.2)
     with torch.no_grad():
         plain = model.predict_trajectory()[2]
         exploring = model.predict_trajectory(exploration=True)[2]
