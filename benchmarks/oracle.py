@@ -107,7 +107,8 @@ def run_oracle(
     :param points: grid points per axis.
     :param seed: training seed.
     :param override: changes to ``configs/pilco_<system>.yaml`` (as ``--set`` gives them).
-    :param on_done: called with each finished run's name (progress bars).
+    :param on_done: called with the name of each run trained by this call, not of those
+        finished before it (progress bars start at the finished count).
     :param time_scaled: stretch horizon and episodes by √(length multiplier).
     :return: the ``train.json`` records, in grid order.
     """
@@ -123,6 +124,7 @@ def run_oracle(
         cfg = time_scaled_config(base, length**0.5) if time_scaled else base
         folder = root / kind / name
         record = folder / "train.json"
+        finished_before = record.exists()
         with cell_lock(root / kind, name):
             source = f"configs/pilco_{system}.yaml (and the overrides) now give"
             refuse_other_config(record, cfg, source)
@@ -130,7 +132,7 @@ def run_oracle(
             records.append(
                 train_pilco(SYSTEMS[system], "natural", seed, cfg, folder, prefix, context=context)
             )
-        if on_done:
+        if on_done and not finished_before:
             on_done(name)
     return records
 

@@ -603,8 +603,10 @@ def test_oracle_trains_at_each_context_resumes_and_reports(tmp_path, monkeypatch
 
     monkeypatch.setattr(PiPILCO, "learn", no_training)
     override = {s: dict(sec) for s, sec in TINY_PILCO.items()}
-    again = run_oracle("pendulum", root, points=2, override=override)
+    reported = []  # the progress callback: a run finished before this call is not counted again
+    again = run_oracle("pendulum", root, points=2, override=override, on_done=reported.append)
     assert [r["context"] for r in again] == [r["context"] for r in records]
+    assert reported == []
     with pytest.raises(ConfigError, match="another config"):
         run_oracle("pendulum", root, points=2, override={"model": {"horizon": 7}})
 
