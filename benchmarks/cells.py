@@ -71,7 +71,15 @@ def cell_config(cell: Cell, study: dict[str, Any]) -> dict[str, Any]:
     override = (study.get("overrides") or {}).get(cell.algo, {}).get(cell.system, {})
     cfg = algo_config(cell.algo, cell.system, override)
     if cell.algo == "pilco":
-        # the nominal success check during PILCO training uses the study's evaluation seed
+        seed = (override.get("eval") or {}).get("seed", study["eval"]["seed"])
+        if seed != study["eval"]["seed"]:
+            # it would be replaced below without a word: the evaluation is the study's
+            raise ConfigError(
+                f"{cell.key}: eval.seed={seed!r} differs from the study's evaluation seed "
+                f"({study['eval']['seed']}), which every cell's evaluation uses; to draw the "
+                "stopping test's start states apart from the evaluation's, set train.stop_seed"
+            )
+        # without train.stop_seed, the stopping test uses the study's evaluation seed
         cfg["eval"] = {**cfg["eval"], "seed": study["eval"]["seed"]}
     return cfg
 

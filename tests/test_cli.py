@@ -643,6 +643,8 @@ def test_pilco_stops_on_held_out_start_states_and_logs_the_test(tmp_path):
     for name, extra in (("eval_seed", {}), ("held_out", {"stop_seed": 7})):
         over = {**TINY_PILCO, "train": {**TINY_PILCO["train"], **extra}}
         cfg = algo_config("pilco", "pendulum", over)
+        if name == "eval_seed":
+            del cfg["train"]["stop_seed"]  # the configs set one; absent, the evaluation's
         cfg["eval"]["steps"] = 20
         folder = tmp_path / name
         runs[name] = train_pilco("pi_mdp/Pendulum-v0", "pi", 0, cfg, folder, tensorboard=True)
@@ -665,6 +667,14 @@ def test_pilco_stops_on_held_out_start_states_and_logs_the_test(tmp_path):
 def test_a_bad_stop_seed_is_named(tmp_path):
     with pytest.raises(SystemExit, match=r"train.stop_seed must be an integer >= 0, got -1"):
         main(["train", "--algo", "pilco", "--env", "pendulum", "--set", "train.stop_seed=-1",
+              "--out", str(tmp_path / "o")])  # fmt: skip
+    assert not (tmp_path / "o").exists()
+
+
+def test_an_eval_seed_that_the_study_would_replace_is_refused(tmp_path):
+    # the cell's evaluation is the study's, so this value would be dropped without a word
+    with pytest.raises(SystemExit, match=r"eval.seed=999 differs .*\(12345\).*train.stop_seed"):
+        main(["train", "--algo", "pilco", "--env", "pendulum", "--set", "eval.seed=999",
               "--out", str(tmp_path / "o")])  # fmt: skip
     assert not (tmp_path / "o").exists()
 

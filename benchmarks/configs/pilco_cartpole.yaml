@@ -19,6 +19,7 @@ model:
 train:
   max_episodes: 10          # 1 random + 9 learned = 40 s of interaction at most
   success_target: 0.9
+  stop_seed: 999            # the stopping test's 100 start states, held out from the evaluation's
 eval:
   n_episodes: 100
   steps: 200

@@ -17,6 +17,7 @@ model:
 train:
   max_episodes: 16          # 1 random + 15 learned = 64 s of interaction at most
   success_target: 0.9       # stop once strict success at the nominal context reaches this
+  stop_seed: 999            # the stopping test's 100 start states, held out from the evaluation's
 eval:
   n_episodes: 100
   steps: 200
