@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks._io import encode_array, write_json_atomic
-from benchmarks.cells import Cell, cell_config, cell_grids, estimates_context
+from benchmarks.cells import Cell, cell_config, cell_grids, estimated_grids
 from benchmarks.locks import cell_lock
 from benchmarks.registry import ConfigError
 from benchmarks.study import refuse_other_config
@@ -271,6 +271,8 @@ def _run_cell(cell: Cell, study: dict[str, Any], root: str) -> str:
 
         train_sb3(cell.algo, cell.env_id, cell.variant, cell.seed, cfg, folder)
     evaluate_cell(cell, folder, study)
-    if estimates_context(cell, study):
-        evaluate_cell(cell, folder, study, context="estimated")
+    estimated = estimated_grids(cell, study)
+    if estimated:
+        only = {**study, "eval": {**study["eval"], "grids": estimated}}
+        evaluate_cell(cell, folder, only, context="estimated")
     return cell.key

@@ -8,7 +8,7 @@ from typing import Any
 
 from benchmarks.registry import SYSTEMS, ConfigError, algo_config
 
-__all__ = ["Cell", "cell_config", "cell_done", "cells_of"]
+__all__ = ["Cell", "cell_config", "cell_done", "cells_of", "estimated_grids"]
 
 
 @dataclass(frozen=True, order=True)
@@ -92,10 +92,17 @@ def cell_grids(cell: Cell, study: dict[str, Any]) -> list[str]:
     return [g for g in study["eval"]["grids"] if grid_applies(cell.env_id, g)]
 
 
-def estimates_context(cell: Cell, study: dict[str, Any]) -> bool:
-    """Whether the study evaluates this cell with the context estimated online too (its
-    ``eval.estimated_context``, on Π cells)."""
-    return bool(study["eval"].get("estimated_context")) and cell.variant == "pi"
+def estimated_grids(cell: Cell, study: dict[str, Any]) -> list[str]:
+    """The grids on which the study also evaluates this cell with the context estimated online
+    (its ``eval.estimated_context``: every grid when true, or those it lists for the cell's
+    system; Π cells only)."""
+    which = study["eval"].get("estimated_context", False)
+    if cell.variant != "pi" or not which:
+        return []
+    grids = cell_grids(cell, study)
+    if which is True:
+        return grids
+    return [g for g in grids if g in which.get(cell.system, [])]
 
 
 def cell_done(cell: Cell, study: dict[str, Any], root: Path) -> bool:
@@ -104,6 +111,5 @@ def cell_done(cell: Cell, study: dict[str, Any], root: Path) -> bool:
     folder = root / "cells" / cell.key
     grids = cell_grids(cell, study)
     names = ["train.json"] + [f"eval_{g}.json" for g in grids]
-    if estimates_context(cell, study):
-        names += [f"estimated_{g}.json" for g in grids]
+    names += [f"estimated_{g}.json" for g in estimated_grids(cell, study)]
     return all((folder / n).exists() for n in names)

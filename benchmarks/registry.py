@@ -50,7 +50,8 @@ PILCO_SECTIONS = {"env", "model", "train", "eval"}
 STUDY_KEYS = {"systems", "algos", "eval", "overrides"}
 STUDY_EVAL_KEYS = {"n_episodes", "seed", "steps", "grids"}
 #: eval keys a study may add: ``estimated_context: true`` also evaluates every Π cell with the
-#: context estimated online (files ``estimated_<grid>.json``)
+#: context estimated online (files ``estimated_<grid>.json``) on every grid, a mapping such as
+#: ``{pendulum: [mass_length], cartpole: [length]}`` on those grids of those systems only
 STUDY_EVAL_OPTIONAL = {"estimated_context"}
 #: keys a config may set that its YAML file leaves out (absent: the default behaviour)
 OPTIONAL_KEYS = {"pilco_pendulum.train": {"stop_seed"}, "pilco_cartpole.train": {"stop_seed"}}
@@ -175,6 +176,29 @@ def study_config(
     if override:
         cfg = merge(cfg, override)
     return check_study(cfg, path.name)
+
+
+def _check_estimated_context(value: Any, ev: dict[str, Any], systems: list[str], name: str) -> None:
+    """``eval.estimated_context``: true/false, or a mapping of systems to the study's grids
+    that their Π cells are also evaluated on with the context estimated."""
+    if isinstance(value, bool):
+        return
+    if not isinstance(value, dict):
+        raise ConfigError(
+            f"{name}: eval.estimated_context must be true, false or a mapping of systems to "
+            f"grids, got {value!r}"
+        )
+    for system, grids in value.items():
+        if system not in systems:
+            raise ConfigError(
+                f"{name}: eval.estimated_context names the system {system!r}, which is not "
+                f"among the study's systems {systems}"
+            )
+        if not isinstance(grids, list) or not all(g in ev["grids"] for g in grids):
+            raise ConfigError(
+                f"{name}: eval.estimated_context.{system} must be a list of the study's grids "
+                f"{ev['grids']}, got {grids!r}"
+            )
 
 
 def check_study(cfg: dict[str, Any], name: str) -> dict[str, Any]:
@@ -312,10 +336,6 @@ def _check_study(cfg: dict[str, Any], name: str) -> None:
             raise ConfigError(f"{name}: eval.{key} must be a positive integer, got {ev[key]!r}")
     if not isinstance(ev["seed"], int) or isinstance(ev["seed"], bool) or ev["seed"] < 0:
         raise ConfigError(f"{name}: eval.seed must be an integer >= 0, got {ev['seed']!r}")
-    if not isinstance(ev.get("estimated_context", False), bool):
-        raise ConfigError(
-            f"{name}: eval.estimated_context must be true or false, got {ev['estimated_context']!r}"
-        )
     if not isinstance(ev["grids"], list):
         raise ConfigError(f"{name}: eval.grids must be a list, got {ev['grids']!r}")
     for grid in ev["grids"]:
@@ -330,3 +350,4 @@ def _check_study(cfg: dict[str, Any], name: str) -> None:
                 make_grid(SYSTEMS[system], grid)
             except ValueError as err:
                 raise ConfigError(f"{name}: eval.grids {grid!r} on {system}: {err}") from err
+    _check_estimated_context(ev.get("estimated_context", False), ev, systems, name)

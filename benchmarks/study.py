@@ -135,13 +135,28 @@ def merge_studies(saved: dict[str, Any], new: dict[str, Any], where: str) -> dic
         "eval": {**saved["eval"], "grids": union(saved["eval"]["grids"], new["eval"]["grids"])},
         "overrides": overrides,
     }
-    if saved["eval"].get("estimated_context") or new["eval"].get("estimated_context"):
-        merged["eval"]["estimated_context"] = True
+    estimated = _merge_estimated(
+        saved["eval"].get("estimated_context", False), new["eval"].get("estimated_context", False)
+    )
+    if estimated:
+        merged["eval"]["estimated_context"] = estimated
     if new_pairs <= old_pairs and merged == saved:
         return saved  # nothing new: leave the marker as it is
     # the (algorithm, system) pairs really run here, not the product of the two lists
     merged["pairs"] = [list(p) for p in sorted(old_pairs | new_pairs)]
     return merged
+
+
+def _merge_estimated(a: bool | dict[str, list[str]], b: bool | dict[str, list[str]]) -> Any:
+    """The union of two ``eval.estimated_context`` values: true (every grid) wins, two mappings
+    join their systems' grids."""
+    if a is True or b is True:
+        return True
+    joined = {system: list(grids) for system, grids in (a or {}).items()}
+    for system, grids in (b or {}).items():
+        have = joined.setdefault(system, [])
+        have += [g for g in grids if g not in have]
+    return joined or False
 
 
 def _pairs(study: dict[str, Any]) -> set[tuple[str, str]]:

@@ -515,13 +515,62 @@ def test_reproduce_with_the_estimated_context_option(tmp_path):
     main(args)  # without the option: the folder's study keeps it, nothing to do
 
 
+def test_a_study_estimates_the_context_on_the_grids_it_names_for_each_system(tmp_path):
+    """``eval.estimated_context`` as a mapping: the Π cells of a system are evaluated with the
+    estimated context on that system's listed grids only."""
+    path = tiny_study(tmp_path, grids=("length", "mass"))
+    study = yaml.safe_load(path.read_text())
+    study["eval"]["estimated_context"] = {"pendulum": ["mass"]}
+    path.write_text(yaml.safe_dump(study))
+    root = tmp_path / "study"
+    main(["reproduce", "--config", str(path), "--out", str(root), "--workers", "1"])
+    pi = root / "cells" / "pendulum-pilco-pi-seed0"
+    assert (pi / "estimated_mass.json").exists()
+    assert not (pi / "estimated_length.json").exists()
+    assert not (root / "cells" / "pendulum-pilco-natural-seed0" / "estimated_mass.json").exists()
+    saved = json.loads((root / "study.json").read_text())["eval"]["estimated_context"]
+    assert saved == {"pendulum": ["mass"]}
+
+
+def test_two_studies_estimated_grids_join():
+    from benchmarks.study import merge_studies
+
+    base = {
+        "systems": ["pendulum", "cartpole"],
+        "algos": {"pilco": {"variants": ["pi"], "seeds": [0]}},
+        "eval": {"n_episodes": 2, "seed": 1, "steps": 20, "grids": ["length", "mass"]},
+        "overrides": {},
+    }
+
+    def with_estimated(value):
+        return {**base, "eval": {**base["eval"], "estimated_context": value}}
+
+    a = with_estimated({"pendulum": ["length"]})
+    b = with_estimated({"pendulum": ["mass"], "cartpole": ["length"]})
+    joined = merge_studies(a, b, "study.json")["eval"]["estimated_context"]
+    assert joined == {"pendulum": ["length", "mass"], "cartpole": ["length"]}
+    assert merge_studies(a, with_estimated(True), "study.json")["eval"]["estimated_context"]
+    assert "estimated_context" not in merge_studies(base, base, "study.json")["eval"]
+
+
 @pytest.mark.parametrize(
     ("edit", "message"),
     [
         (lambda s: s["eval"].update(grids=["masslength"]), r"unknown grid 'masslength'"),
         (
             lambda s: s["eval"].update(estimated_context="yes"),
-            r"eval.estimated_context must be true or false, got 'yes'",
+            r"eval.estimated_context must be true, false or a mapping of systems to grids, "
+            r"got 'yes'",
+        ),
+        (
+            lambda s: s["eval"].update(estimated_context={"cartpole": ["length"]}),
+            r"eval.estimated_context names the system 'cartpole', which is not among the "
+            r"study's systems \['pendulum'\]",
+        ),
+        (
+            lambda s: s["eval"].update(estimated_context={"pendulum": ["length_fixed"]}),
+            r"eval.estimated_context.pendulum must be a list of the study's grids "
+            r"\['mass_length', 'length', 'mass'\], got \['length_fixed'\]",
         ),
         (lambda s: s["eval"].update(n_episodes=0), r"eval.n_episodes must be a positive"),
         (lambda s: s["eval"].update(steps=-1), r"eval.steps must be a positive"),
