@@ -3,8 +3,11 @@
 # model steps, longer than the episode, so that a policy that swings the pole through upright
 # without catching it is penalised), 50 RBF basis functions. The pole angle θ is kept in the
 # model state and augmented with (sin θ, cos θ) by exact trigonometric moment matching (MATLAB
-# PILCO's gTrig) instead of modelling the (cos θ, sin θ) observations. The evaluation runs
-# 10 s. What else was tried and what it gave: docs/notes.md.
+# PILCO's gTrig) instead of modelling the (cos θ, sin θ) observations. As on the pendulum,
+# three fresh policies per episode are screened for 20 L-BFGS iterations; the GP turns sparse
+# (100 inducing points) past 100 points, which keeps late episodes' optimisation affordable.
+# This setting solved the training context on 7 of 7 tuning runs (seeds 100–103) within 16
+# episodes. The evaluation runs 10 s. What else was tried and what it gave: docs/notes.md.
 env: pi_mdp/CartpoleSwingup-v0
 model:
   horizon: 60
@@ -13,11 +16,14 @@ model:
   n_random_episodes: 1
   policy_iterations: 150
   gp_iterations: 100
-  policy_restarts: 1        # also optimise one fresh random policy per episode, keep the better
+  policy_restarts: 3        # also optimise three fresh random policies per episode ...
+  restart_screen_iterations: 20   # ... 20 iterations each; the best goes on, then the best wins
+  sparse_threshold: 100     # above this many GP points ...
+  num_inducing: 100         # ... a sparse GP on this many inducing points
   angle_observations: [[1, 2]]   # (cos θ, sin θ) at observation indices 1 and 2
   policy_kwargs: {n_basis: 50}
 train:
-  max_episodes: 10          # 1 random + 9 learned = 40 s of interaction at most
+  max_episodes: 16          # 1 random + 15 learned = 64 s of interaction at most
   success_target: 0.9
   stop_seed: 999            # the stopping test's 100 start states, held out from the evaluation's
 eval:
