@@ -234,16 +234,18 @@ def evaluate_cell(
     return done
 
 
-def run_cell(cell: Cell, study: dict[str, Any], root: str) -> str:
+def run_cell(cell: Cell, study: dict[str, Any], root: str, parallel_restarts: bool = False) -> str:
     """Train (if needed) and evaluate one cell; returns its key. Safe to call again.
 
+    :param parallel_restarts: PILCO cells: optimise the fresh policy starts in a second
+        process (the same results, in less wall time on an otherwise idle machine).
     :raises CellBusyError: if another process is running the cell.
     """
     with cell_lock(Path(root), cell.key):
-        return _run_cell(cell, study, root)
+        return _run_cell(cell, study, root, parallel_restarts)
 
 
-def _run_cell(cell: Cell, study: dict[str, Any], root: str) -> str:
+def _run_cell(cell: Cell, study: dict[str, Any], root: str, parallel_restarts: bool) -> str:
     folder = Path(root) / "cells" / cell.key
     cfg = cell_config(cell, study)
     record = folder / "train.json"
@@ -265,7 +267,16 @@ def _run_cell(cell: Cell, study: dict[str, Any], root: str) -> str:
     if cell.algo == "pilco":
         from benchmarks.train import train_pilco
 
-        train_pilco(cell.env_id, cell.variant, cell.seed, cfg, folder, prefix, tensorboard=True)
+        train_pilco(
+            cell.env_id,
+            cell.variant,
+            cell.seed,
+            cfg,
+            folder,
+            prefix,
+            tensorboard=True,
+            parallel_restarts=parallel_restarts,
+        )
     elif not (folder / "train.json").exists():
         from benchmarks.baselines import train_sb3
 

@@ -94,7 +94,7 @@ def cmd_train(args: argparse.Namespace) -> None:
     check_finished_cells([cell], study, root)
     prepare_root(root, study)
     study_no_eval = {**study, "eval": {**study["eval"], "grids": []}}
-    run_cell(cell, study_no_eval, str(root))
+    run_cell(cell, study_no_eval, str(root), args.parallel_restarts)
     print(f"trained {cell.key} -> {root / 'cells' / cell.key}")
 
 
@@ -212,6 +212,7 @@ def cmd_reproduce(args: argparse.Namespace) -> None:
             executor=args.executor,
             address=args.address,
             on_done=lambda key: bar.update(1),
+            parallel_restarts=args.parallel_restarts,
         )
     except KeyboardInterrupt:
         print(
@@ -264,6 +265,7 @@ def cmd_oracle(args: argparse.Namespace) -> None:
             override,
             lambda _: bar.update(1),
             time_scaled=args.time_scaled,
+            parallel_restarts=args.parallel_restarts,
         )
     except KeyboardInterrupt:
         print("\ninterrupted: finished runs are kept; run the same command to resume")
@@ -274,6 +276,16 @@ def cmd_oracle(args: argparse.Namespace) -> None:
     assert oracle is not None
     print("\n".join(oracle_markdown(oracle, args.env, kind)))
     print(f"report: {write_report(root, command_line())}")
+
+
+def _add_parallel_restarts(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--parallel-restarts",
+        action="store_true",
+        help="PILCO: optimise the fresh policy starts in a second process beside the warm "
+        "start (the same results in about 0.55 of the wall time, for one run on an otherwise "
+        "idle 2-core machine: use it with --workers 1)",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -319,6 +331,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--grids", nargs="*", default=grids, choices=all_grids, help="grids of the study"
     )
     p.add_argument("--out", default="runs", help="study folder")
+    _add_parallel_restarts(p)
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser(
@@ -371,6 +384,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="override a key of configs/pilco_<env>.yaml (repeatable)",
     )
     p.add_argument("--out", default="runs/paper", help="study folder (runs go to <out>/oracle/)")
+    _add_parallel_restarts(p)
     p.set_defaults(func=cmd_oracle)
 
     p = sub.add_parser(
@@ -397,6 +411,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FIELD=VALUE",
         help="run a subset of the cells, e.g. --only algo=pilco system=pendulum",
     )
+    _add_parallel_restarts(p)
     p.set_defaults(func=cmd_reproduce)
     return parser
 

@@ -58,6 +58,7 @@ def run_sweep(
     executor: str = "local",
     address: str | None = None,
     on_done: Callable[[str], None] | None = None,
+    parallel_restarts: bool = False,
 ) -> list[str]:
     """Run every unfinished cell; returns the keys run now. Finished cells are skipped.
 
@@ -69,12 +70,14 @@ def run_sweep(
     :param address: Ray cluster address (``"auto"``, ``"ray://host:port"``); None starts a
         local Ray instance.
     :param on_done: called with each finished cell's key (progress bars).
+    :param parallel_restarts: PILCO cells optimise their fresh policy starts in a second
+        process (see :func:`~benchmarks.cell_run.run_cell`): two processes per worker.
     """
     todo = [c for c in cells if not cell_done(c, study, root)]
     if not todo:
         return []
     if executor == "ray":
-        return _run_ray(todo, study, root, workers, address, on_done)
+        return _run_ray(todo, study, root, workers, address, on_done, parallel_restarts)
     if executor != "local":
         raise ConfigError(f"unknown executor {executor!r}; choose 'local' or 'ray'")
     if workers <= 1:
@@ -82,7 +85,7 @@ def run_sweep(
         for cell in todo:
             _init_worker()
             try:
-                finished.append(run_cell(cell, study, str(root)))
+                finished.append(run_cell(cell, study, str(root), parallel_restarts))
             except CellBusyError as err:
                 print(f"skipped: {err}", file=sys.stderr)
                 continue
@@ -96,7 +99,9 @@ def run_sweep(
     in_main = threading.current_thread() is threading.main_thread()  # signals need it
     previous = signal.signal(signal.SIGTERM, _raise_terminated) if in_main else None
     try:
-        pending: set[Future[str]] = {pool.submit(run_cell, c, study, str(root)) for c in todo}
+        pending: set[Future[str]] = {
+            pool.submit(run_cell, c, study, str(root), parallel_restarts) for c in todo
+        }
         while pending:
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
             for fut in done:
@@ -135,6 +140,7 @@ def _run_ray(
     workers: int,
     address: str | None,
     on_done: Callable[[str], None] | None,
+    parallel_restarts: bool = False,
 ) -> list[str]:
     try:
         import ray
@@ -147,10 +153,10 @@ def _run_ray(
         else:
             ray.init(address=address, log_to_driver=False)
     try:
-        remote = ray.remote(num_cpus=1)(_ray_cell)
+        remote = ray.remote(num_cpus=2 if parallel_restarts else 1)(_ray_cell)
         # an absolute root: Ray workers may run in another working directory (the cluster's
         # nodes must share the filesystem)
-        refs = [remote.remote(c, study, str(root.resolve())) for c in todo]
+        refs = [remote.remote(c, study, str(root.resolve()), parallel_restarts) for c in todo]
         finished = []
         while refs:
             ready, refs = ray.wait(refs, num_returns=1)
@@ -207,6 +213,6 @@ def init_local_ray(workers: int) -> None:
             os.environ[_RAY_CLUSTER_ENV] = saved_env
 
 
-def _ray_cell(cell: Cell, study: dict[str, Any], root: str) -> str:
+def _ray_cell(cell: Cell, study: dict[str, Any], root: str, parallel_restarts: bool) -> str:
     _init_worker()
-    return run_cell(cell, study, root)
+    return run_cell(cell, study, root, parallel_restarts)

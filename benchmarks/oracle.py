@@ -98,6 +98,7 @@ def run_oracle(
     override: dict[str, Any] | None = None,
     on_done: Callable[[str], None] | None = None,
     time_scaled: bool = False,
+    parallel_restarts: bool = False,
 ) -> list[dict[str, Any]]:
     """Train (natural) PILCO at every context of the oracle grid; finished runs are kept.
 
@@ -110,6 +111,7 @@ def run_oracle(
     :param on_done: called with the name of each run trained by this call, not of those
         finished before it (progress bars start at the finished count).
     :param time_scaled: stretch horizon and episodes by √(length multiplier).
+    :param parallel_restarts: optimise the fresh policy starts in a second process.
     :return: the ``train.json`` records, in grid order.
     """
     from benchmarks.locks import cell_lock
@@ -130,7 +132,16 @@ def run_oracle(
             refuse_other_config(record, cfg, source)
             prefix = f"[{name}] "
             records.append(
-                train_pilco(SYSTEMS[system], "natural", seed, cfg, folder, prefix, context=context)
+                train_pilco(
+                    SYSTEMS[system],
+                    "natural",
+                    seed,
+                    cfg,
+                    folder,
+                    prefix,
+                    context=context,
+                    parallel_restarts=parallel_restarts,
+                )
             )
         if on_done and not finished_before:
             on_done(name)

@@ -269,6 +269,12 @@ def check_pilco_values(cfg: dict[str, Any], name: str) -> None:
     if not isinstance(target, int | float) or not 0 < target <= 1:
         raise ConfigError(f"{name}: train.success_target must be in (0, 1], got {target!r}")
     model = cfg.get("model", {})
+    if "parallel_restarts" in model:
+        # it changes the wall time only, so a run's config (and identity) leaves it out
+        raise ConfigError(
+            f"{name}: model.parallel_restarts is not a config setting (it changes no result); "
+            "pass --parallel-restarts to pi-bench train, reproduce or oracle instead"
+        )
     verbose = model.get("verbose", 0)
     if not isinstance(verbose, int) or isinstance(verbose, bool) or verbose < 0:
         raise ConfigError(f"{name}: model: verbose must be an integer >= 0, got {verbose!r}")

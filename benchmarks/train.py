@@ -27,6 +27,7 @@ def train_pilco(
     log_prefix: str = "",
     tensorboard: bool = False,
     context: dict[str, float] | None = None,
+    parallel_restarts: bool = False,
 ) -> dict[str, Any]:
     """Train PILCO (``variant="natural"``) or Π-PILCO (``"pi"``) episode by episode.
 
@@ -56,6 +57,10 @@ def train_pilco(
     :param tensorboard: write TensorBoard logs under ``folder/tb``.
     :param context: train and evaluate at this context instead of the env's nominal one
         (for studies of other systems, e.g. the original PILCO's cart-pole).
+    :param parallel_restarts: optimise the fresh policy starts in a second process
+        (:class:`~pi_pilco.PILCOSettings`); it changes the wall time, not the results, so it
+        is not part of the run's config (a run may resume with the other choice). Each
+        episode's row records it.
     """
     from typing import cast
 
@@ -85,12 +90,19 @@ def train_pilco(
     identity = run_identity(env_id, variant, seed, cfg, context)
     resumed = load_checkpoint(folder, identity, env, tensorboard_log=tb)
     if resumed is None:
-        model = PiPILCO("RBFPolicy", env, seed=seed, tensorboard_log=tb, **cfg["model"])
+        model = PiPILCO(
+            "RBFPolicy",
+            env,
+            seed=seed,
+            tensorboard_log=tb,
+            **{**cfg["model"], "parallel_restarts": parallel_restarts},
+        )
         episodes: list[dict[str, Any]] = []
         train_seconds = test_seconds = 0.0
         commands = [command_line()]
     else:
         model, progress = resumed
+        model.parallel_restarts = parallel_restarts
         episodes, train_seconds = progress["episodes"], progress["train_seconds"]
         test_seconds = progress["test_seconds"]
         commands = [*progress["commands"], command_line()]
@@ -109,6 +121,7 @@ def train_pilco(
         model.learn(model.control_steps, reset_num_timesteps=episode == 1, tb_log_name="pilco")
         train_seconds += time.perf_counter() - start
         row: dict[str, Any] = dict(model.history[-1])
+        row["parallel_restarts"] = parallel_restarts
         if episode > model.n_random_episodes:
             test_start = time.perf_counter()
             row.update(

@@ -16,6 +16,8 @@ from typing import Any
 
 import torch
 
+from pi_pilco.forked import ForkedCall
+
 __all__ = ["MAX_NONFINITE_RESTARTS", "max_evaluations", "minimise_lbfgs", "minimise_with_restarts"]
 
 #: non-finite objectives tolerated in one optimisation before it stops (each one restarts
@@ -114,6 +116,7 @@ def minimise_with_restarts(
     restarts: int,
     iterations: int,
     screen_iterations: int | None = None,
+    forked_minimise: Callable[[int], dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
     """Minimise from the current parameters, then from ``restarts`` fresh initialisations;
     keep the parameters of the lowest loss.
@@ -123,6 +126,11 @@ def minimise_with_restarts(
     before it is compared with the warm start. Screening costs
     ``restarts * screen_iterations`` iterations instead of ``(restarts - 1) * iterations``.
 
+    The fresh initialisations are drawn before any optimisation runs (``minimise`` must not
+    draw random numbers: the objective is deterministic), so that with ``forked_minimise``
+    the fresh starts can run in a forked child process (:class:`~pi_pilco.forked.ForkedCall`)
+    while the warm start runs here, with the same result as one after the other.
+
     :param minimise: ``minimise(iterations)`` optimises ``params`` in place and returns
         :func:`minimise_lbfgs`'s dict.
     :param params: the parameters (restored in place when a restart does worse).
@@ -131,45 +139,96 @@ def minimise_with_restarts(
     :param iterations: the iterations of a full optimisation.
     :param screen_iterations: iterations of each fresh start's screening (fewer than
         ``iterations``), or None: each fresh start is optimised in full.
-    :return: the best result, with ``seconds`` and ``nonfinite`` summed over all runs and
+    :param forked_minimise: the ``minimise`` of the fresh starts in a forked child (one that
+        reports no progress), or None: they run here after the warm start.
+    :return: the best result, with ``nonfinite`` summed over all runs, ``seconds`` the
+        wall time of the whole (the sum of the runs' when they run one after the other) and
         (with restarts) ``restart_losses``: the best loss of each run, the first one's first
         (with screening, the screened loss of each fresh start but the continued one's, which
-        is its final loss), and with screening ``screened_losses``: each fresh start's loss
-        after its screening.
+        is its final loss), with screening ``screened_losses``: each fresh start's loss
+        after its screening, and with ``forked_minimise`` ``branch_seconds``: the seconds of
+        the warm start and of the fresh starts.
     """
-    result = minimise(iterations)
     if restarts < 1:
-        return result
-    tried = [result["best_loss"]]
-    seconds, nonfinite = result["seconds"], result["nonfinite"]
+        return minimise(iterations)
+    start = time.perf_counter()
     warm = [p.detach().clone() for p in params]
-    fresh: list[tuple[dict[str, Any], list[torch.Tensor]]] = []
+    starts = []
     for _ in range(restarts):
         reinitialise()
+        starts.append([p.detach().clone() for p in params])
+    _assign(params, warm)
+
+    def fresh_branch(run: Callable[[int], dict[str, Any]]) -> dict[str, Any]:
+        return _fresh_starts(run, params, starts, iterations, screen_iterations)
+
+    forked = None if forked_minimise is None else ForkedCall(lambda: fresh_branch(forked_minimise))
+    try:
+        result = minimise(iterations)
+        warm = [p.detach().clone() for p in params]
+        fresh = fresh_branch(minimise) if forked is None else forked.result()
+    finally:
+        if forked is not None:
+            forked.cancel()
+    other, other_params = fresh["result"], fresh["params"]
+    if other["best_loss"] < result["best_loss"]:
+        best = other
+        _assign(params, other_params)
+    else:
+        best = result
+        _assign(params, warm)
+    best = {
+        **best,
+        "nonfinite": result["nonfinite"] + fresh["nonfinite"],
+        "restart_losses": [result["best_loss"], *fresh["losses"]],
+    }
+    if forked is None:
+        best["seconds"] = result["seconds"] + fresh["seconds"]
+    else:
+        best["seconds"] = time.perf_counter() - start
+        best["branch_seconds"] = [result["seconds"], fresh["seconds"]]
+    if fresh["screened"] is not None:
+        best["screened_losses"] = fresh["screened"]
+    return best
+
+
+def _fresh_starts(
+    minimise: Callable[[int], dict[str, Any]],
+    params: Sequence[torch.Tensor],
+    starts: Sequence[Sequence[torch.Tensor]],
+    iterations: int,
+    screen_iterations: int | None,
+) -> dict[str, Any]:
+    """The fresh starts' part of :func:`minimise_with_restarts`: the best of them (screened
+    and continued, or each in full), as ``result`` and ``params``, with every start's loss,
+    the screened losses, the seconds and the non-finite count of all their runs."""
+    seconds, nonfinite = 0.0, 0
+    fresh: list[tuple[dict[str, Any], list[torch.Tensor]]] = []
+    for values in starts:
+        _assign(params, values)
         other = minimise(iterations if screen_iterations is None else screen_iterations)
         seconds, nonfinite = seconds + other["seconds"], nonfinite + other["nonfinite"]
         fresh.append((other, [p.detach().clone() for p in params]))
-        tried.append(other["best_loss"])
-    best = min(range(restarts), key=lambda i: fresh[i][0]["best_loss"])
+    losses = [run["best_loss"] for run, _ in fresh]
+    best = min(range(len(fresh)), key=lambda i: losses[i])
     other, other_params = fresh[best]
     screened = None
     if screen_iterations is not None:
-        screened = tried[1:]
+        screened = list(losses)
         _assign(params, other_params)
         more = minimise(iterations - screen_iterations)
         seconds, nonfinite = seconds + more["seconds"], nonfinite + more["nonfinite"]
         other = {**more, "losses": other["losses"] + more["losses"]}
-        tried[1 + best] = other["best_loss"]
+        losses[best] = other["best_loss"]
         other_params = [p.detach().clone() for p in params]
-    if other["best_loss"] < result["best_loss"]:
-        result = other
-        _assign(params, other_params)
-    else:
-        _assign(params, warm)
-    result = {**result, "seconds": seconds, "nonfinite": nonfinite, "restart_losses": tried}
-    if screened is not None:
-        result["screened_losses"] = screened
-    return result
+    return {
+        "result": other,
+        "params": other_params,
+        "losses": losses,
+        "screened": screened,
+        "seconds": seconds,
+        "nonfinite": nonfinite,
+    }
 
 
 def _assign(params: Sequence[torch.Tensor], values: Sequence[torch.Tensor]) -> None:

@@ -100,6 +100,7 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
         angle_observations: Sequence[Sequence[int]] | None = None,
         policy_restarts: int = 0,
         restart_screen_iterations: int | None = None,
+        parallel_restarts: bool = False,
         propagation: str = "moments",
         n_particles: int = 100,
         n_threads: int | None = 1,
@@ -381,10 +382,20 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
         labels = [f"policy {k}/{restarts + 1}" for k in range(1, restarts + 2)]
         if screen is not None and restarts:
             labels = [labels[0], *(f"{x} (screening)" for x in labels[1:]), "best fresh policy"]
+        parallel = self.settings.parallel_restarts and restarts > 0
+        if parallel:
+            labels[0] += " (fresh starts in a second process)"
         runs = iter(labels)
 
         def minimise(iterations: int) -> dict[str, Any]:
-            return self._lbfgs_policy(next(runs), iterations)
+            result = self._lbfgs_policy(next(runs), iterations)
+            if parallel and self._progress is not None:
+                self._progress.show("waiting for the fresh policies in the second process")
+            return result
+
+        def forked_minimise(iterations: int) -> dict[str, Any]:
+            # the child reports nothing: the parent's bars and logs are not its to write
+            return self._lbfgs_policy(None, iterations)
 
         return minimise_with_restarts(
             minimise,
@@ -393,24 +404,30 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
             restarts,
             self.settings.policy_iterations,
             screen if restarts else None,
+            forked_minimise if parallel else None,
         )
 
-    def _lbfgs_policy(self, label: str = "policy", iterations: int | None = None) -> dict[str, Any]:
+    def _lbfgs_policy(
+        self, label: str | None = "policy", iterations: int | None = None
+    ) -> dict[str, Any]:
         """L-BFGS on the predicted return; a NaN/inf objective restores the best parameters.
 
-        :param label: name of this optimisation in the progress reports.
+        :param label: name of this optimisation in the progress reports; None: a silent one
+            (no progress, no log lines; the non-finite count is in the result).
         :param iterations: L-BFGS iterations (None: ``policy_iterations``).
         """
-        progress = self._progress
+        progress = self._progress if label is not None else None
         if iterations is None:
             iterations = self.settings.policy_iterations
-        if progress is not None:
+        if progress is not None and label is not None:
             progress.start_optimisation(label, max_evaluations(iterations))
         return minimise_lbfgs(
             lambda: self.predict_trajectory(exploration=True)[2].sum(),
             list(self.policy.parameters()),
             iterations,
-            on_nonfinite=lambda why: self.logger.log(
+            on_nonfinite=None
+            if label is None
+            else lambda why: self.logger.log(
                 f"PiPILCO: non-finite policy objective ({why}); kept the best"
             ),
             on_evaluation=None if progress is None else progress.evaluation,

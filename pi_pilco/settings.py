@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -91,6 +92,12 @@ class PILCOSettings:
         the rest of ``policy_iterations`` and compare it with the warm start then. Three
         restarts screened for 20 of 100 iterations cost 1.4 optimisations instead of 3.
         None: every fresh start is optimised in full.
+    :param parallel_restarts: with ``policy_restarts``, optimise the fresh starts in a forked
+        second process while this one optimises the warm start (POSIX only). The result is
+        bit-identical to running them one after the other (on one machine, at one thread
+        count), and an episode's optimisation takes the longer of the two branches instead
+        of their sum (about 0.55 of it with three screened restarts). For a run that has two
+        cores to itself; beside other runs it only makes them share the cores.
     :param propagation: how the predicted return is computed: ``"moments"``, PILCO's analytic
         moment matching (one Gaussian per step), or ``"particles"``, MC-PILCO's estimator
         (``n_particles`` states sampled through the GP by reparameterisation, the cost at each;
@@ -123,6 +130,7 @@ class PILCOSettings:
     angle_observations: tuple[tuple[int, int], ...] | None = None
     policy_restarts: int = 0
     restart_screen_iterations: int | None = None
+    parallel_restarts: bool = False
     propagation: str = "moments"
     n_particles: int = 100
     n_threads: int | None = 1
@@ -162,6 +170,12 @@ class PILCOSettings:
                 f"restart_screen_iterations must be an integer in [1, policy_iterations="
                 f"{self.policy_iterations}), or None, got {screen!r}"
             )
+        if not isinstance(self.parallel_restarts, bool):
+            raise ValueError(
+                f"parallel_restarts must be true or false, got {self.parallel_restarts!r}"
+            )
+        if self.parallel_restarts and not hasattr(os, "fork"):
+            raise ValueError("parallel_restarts=True needs os.fork (Linux or macOS)")
         if self.propagation not in PROPAGATIONS:
             raise ValueError(
                 f"propagation must be one of {list(PROPAGATIONS)}, got {self.propagation!r}"

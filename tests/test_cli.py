@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 import pytest
+import torch
 import yaml
 
 from benchmarks import executors
@@ -20,6 +21,7 @@ from benchmarks.estimation_report import scale_errors
 from benchmarks.registry import ConfigError, study_config
 from benchmarks.report import write_report
 from benchmarks.sweep import cells_of, prepare_root, run_sweep
+from pi_pilco import PiPILCO
 
 TINY_PILCO = {
     "model": {
@@ -100,11 +102,11 @@ def test_resume_does_no_finished_cell_twice(tmp_path, monkeypatch):
     calls = []
     real_run = sweep_module.run_cell
 
-    def flaky(cell, study, root_str):
+    def flaky(cell, study, root_str, parallel_restarts=False):
         calls.append(cell.key)
         if len(calls) == 2:
             raise KeyboardInterrupt  # the sweep is killed during its second cell
-        return real_run(cell, study, root_str)
+        return real_run(cell, study, root_str, parallel_restarts)
 
     monkeypatch.setattr(executors, "run_cell", flaky)
     with pytest.raises(KeyboardInterrupt):
@@ -175,6 +177,36 @@ def test_train_twice_into_one_folder_with_two_seeds(tmp_path):
               "--out", str(out)])  # fmt: skip
     for seed in (0, 1):
         assert (out / "cells" / f"pendulum-pilco-pi-seed{seed}" / "train.json").exists()
+
+
+def test_parallel_restarts_are_a_way_to_run_not_a_config(tmp_path):
+    """--parallel-restarts trains the same cell (the same config, policy and data) in two
+    processes, records it per episode, and a resumed or repeated run may choose otherwise;
+    in a config it is refused."""
+    sets = [
+        arg
+        for section, entries in TINY_PILCO.items()
+        for key, value in entries.items()
+        for arg in ("--set", f"{section}.{key}={json.dumps(value)}")
+    ]
+    records = []
+    for out, flag in ((tmp_path / "a", []), (tmp_path / "b", ["--parallel-restarts"])):
+        main(["train", "--algo", "pilco", "--env", "pendulum", *sets, "--out", str(out),
+              *flag])  # fmt: skip
+        cell = out / "cells" / "pendulum-pilco-pi-seed0"
+        records.append(json.loads((cell / "train.json").read_text()))
+        records[-1]["policy"] = PiPILCO.load(cell / "model.zip").policy.state_dict()
+    plain, parallel = records
+    assert plain["config"] == parallel["config"]
+    assert all(torch.equal(v, parallel["policy"][k]) for k, v in plain["policy"].items())
+    assert [row["parallel_restarts"] for row in parallel["history"]] == [True, True]
+    assert not any(row["parallel_restarts"] for row in plain["history"])
+    assert [row.get("predicted_return") for row in plain["history"]] == [
+        row.get("predicted_return") for row in parallel["history"]
+    ]
+    with pytest.raises(SystemExit, match=r"model\.parallel_restarts is not a config setting"):
+        main(["train", "--algo", "pilco", "--env", "pendulum", "--set",
+              "model.parallel_restarts=true", "--out", str(tmp_path / "c")])  # fmt: skip
 
 
 @pytest.mark.parametrize(

@@ -3,6 +3,7 @@ minimise_with_restarts: fresh starts, in full or screened."""
 
 import math
 
+import pytest
 import torch
 
 from pi_pilco.optimisation import (
@@ -114,3 +115,50 @@ def test_screened_restarts_continue_only_the_best_fresh_start():
     assert float(x.detach()) < 0
     # the winner's trace holds its screening and its continuation
     assert len(out["losses"]) > max_evaluations(2)
+
+
+def test_forked_restarts_give_exactly_the_sequential_result():
+    """The fresh starts in a forked child (screened and in full): the same parameters,
+    losses and traces as one after the other, and the wall time split by branch."""
+    for screen in (None, 2):
+        outs, xs = [], []
+        for forked in (False, True):
+            x, minimise, reinitialise, _ = _double_well([1.5, -1.5, 3.0])
+            with torch.no_grad():
+                x.fill_(0.9)
+            out = minimise_with_restarts(
+                minimise,
+                [x],
+                reinitialise,
+                3,
+                iterations=30,
+                screen_iterations=screen,
+                forked_minimise=minimise if forked else None,
+            )
+            outs.append(out)
+            xs.append(x.detach().clone())
+        sequential, parallel = outs
+        assert xs[0].item() == xs[1].item() < 0
+        for key in ("losses", "best_loss", "restart_losses", "nonfinite"):
+            assert sequential[key] == parallel[key], key
+        assert sequential.get("screened_losses") == parallel.get("screened_losses")
+        assert "branch_seconds" not in sequential and len(parallel["branch_seconds"]) == 2
+
+
+def test_the_warm_start_wins_in_the_parent_too():
+    x, minimise, reinitialise, _ = _double_well([2.0])
+    with torch.no_grad():
+        x.fill_(-0.9)
+    out = minimise_with_restarts(minimise, [x], reinitialise, 1, 30, forked_minimise=minimise)
+    assert out["best_loss"] == out["restart_losses"][0] < out["restart_losses"][1]
+    assert float(((x.detach() ** 2 - 1.0) ** 2 + 0.3 * x.detach()).sum()) == out["best_loss"]
+
+
+def test_a_failing_fresh_branch_names_the_childs_error():
+    x, minimise, reinitialise, _ = _double_well([2.0])
+
+    def broken(iterations):
+        raise ValueError("objective broke at iteration 7")
+
+    with pytest.raises(RuntimeError, match=r"(?s)forked process \d+ raised.*iteration 7"):
+        minimise_with_restarts(minimise, [x], reinitialise, 1, 30, forked_minimise=broken)

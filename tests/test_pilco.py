@@ -763,6 +763,39 @@ def test_screened_restarts_in_training_and_their_bad_values():
             PiPILCO("RBFPolicy", pendulum(), policy_iterations=4, restart_screen_iterations=bad)
 
 
+def test_parallel_restarts_train_exactly_as_one_after_the_other():
+    """The fresh starts in a second process: the same policy, data and losses, bit for bit
+    (the initialisations are drawn in the same order; the objective draws nothing)."""
+    runs = []
+    for parallel in (False, True):
+        model = small_model(
+            cartpole(),
+            angle_observations=[(1, 2)],
+            policy_restarts=2,
+            policy_iterations=4,
+            restart_screen_iterations=1,
+            parallel_restarts=parallel,
+        ).learn(STEPS)
+        runs.append(model)
+    sequential, parallel = runs
+    for a, b in zip(sequential.policy.parameters(), parallel.policy.parameters(), strict=True):
+        assert torch.equal(a, b)
+    np.testing.assert_array_equal(sequential.inputs, parallel.inputs)
+    timings = {"gp_seconds", "policy_seconds"}
+    for h_seq, h_par in zip(sequential.history, parallel.history, strict=True):
+        assert {k: v for k, v in h_seq.items() if k not in timings} == {
+            k: v for k, v in h_par.items() if k not in timings
+        }
+    assert "restart_won" in parallel.history[-1]
+    assert parallel.parallel_restarts and not sequential.parallel_restarts
+    # and the draws after the optimisation go on alike
+    assert torch.equal(sequential._torch_gen.get_state(), parallel._torch_gen.get_state())
+    for bad in ("yes", 1):
+        message = rf"parallel_restarts must be true or false, got {bad!r}"
+        with pytest.raises(ValueError, match=message):
+            PiPILCO("RBFPolicy", pendulum(), parallel_restarts=bad)
+
+
 def test_save_load_keeps_angles_and_restarts(tmp_path):
     # training after a load must go on with the same settings
     model = small_model(
