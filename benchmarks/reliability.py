@@ -21,7 +21,13 @@ import numpy as np
 from benchmarks._io import command_line, write_json_atomic
 from benchmarks.registry import SYSTEM_OF_ENV
 
-__all__ = ["reliability", "reliability_rows", "time_split", "training_rows"]
+__all__ = [
+    "parallel_restarts_of",
+    "reliability",
+    "reliability_rows",
+    "time_split",
+    "training_rows",
+]
 
 
 def _records(root: Path) -> list[dict[str, Any]]:
@@ -119,8 +125,20 @@ def reliability_rows(summary: dict[str, dict[str, Any]]) -> list[dict[str, Any]]
     return rows
 
 
+def parallel_restarts_of(record: dict[str, Any]) -> str:
+    """Whether a run's learned episodes optimised their fresh starts in a second process
+    (``--parallel-restarts``, which changes the wall time only): ``"yes"``, ``"no"`` or
+    ``"k of n"`` episodes for a run resumed with the other choice."""
+    learned = [row for row in record["history"] if "predicted_return" in row]
+    k = sum(bool(row.get("parallel_restarts")) for row in learned)
+    if k == 0:
+        return "no"
+    return "yes" if k == len(learned) else f"{k} of {len(learned)}"
+
+
 def training_rows(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One table row per PILCO cell: solved, episodes, interaction and wall time."""
+    """One table row per PILCO cell: solved, episodes, interaction and wall time, and
+    whether the restarts ran in a second process."""
     return [
         {
             "system": SYSTEM_OF_ENV[t["env_id"]],
@@ -130,6 +148,7 @@ def training_rows(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
             "episodes": t["episodes"],
             "interaction (s)": f"{t['interaction_seconds']:.1f}",
             "wall (s)": f"{_wall(t):.0f}",
+            "parallel restarts": parallel_restarts_of(t),
             "strict at nominal": t["final_success_strict"],
         }
         for t in sorted(

@@ -252,3 +252,19 @@ def test_reliability_counts_solved_seeds_and_takes_medians_over_them(tmp_path):
     assert rows["natural"]["unsolved seeds"] == "—"
     with pytest.raises(SystemExit, match="no PILCO cell"):
         main([str(tmp_path / "empty")])
+
+
+def test_the_training_table_says_where_the_restarts_ran():
+    from benchmarks.reliability import parallel_restarts_of
+
+    def record(*flags):
+        # a random episode (no optimisation) and then the learned ones
+        return {
+            "history": [{}] + [{"predicted_return": 1.0, "parallel_restarts": f} for f in flags]
+        }
+
+    assert parallel_restarts_of(record(True, True)) == "yes"
+    assert parallel_restarts_of(record(False, False)) == "no"
+    assert parallel_restarts_of(record(False, True, True)) == "2 of 3"  # resumed with it
+    # records made before the option have no flag: sequential
+    assert parallel_restarts_of({"history": [{}, {"predicted_return": 1.0}]}) == "no"
