@@ -14,6 +14,7 @@ not let have children).
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import os
 import pickle
 import signal
@@ -39,7 +40,7 @@ class ForkedCall(Generic[T]):
 
     The child runs at the parent's torch thread count, sends its return value (pickled) or
     its traceback through a pipe and leaves with ``os._exit``, so it runs no ``atexit``
-    handler and flushes no buffer it inherited.
+    handler and flushes no buffer it inherited. On Linux it is killed when the parent ends.
 
     :param fn: the function to run; its return value must pickle.
     :raises RuntimeError: from :meth:`result`, with the child's traceback if ``fn`` raised,
@@ -54,10 +55,12 @@ class ForkedCall(Generic[T]):
         # unflushed output would otherwise be written twice, by the parent and by the child
         sys.stdout.flush()
         sys.stderr.flush()
+        parent = os.getpid()
         pid = os.fork()
         if pid == 0:  # the child
             status = 1
             try:
+                _die_with(parent)
                 os.close(read_fd)
                 torch.set_num_threads(threads)
                 try:
@@ -101,6 +104,16 @@ class ForkedCall(Generic[T]):
             os.kill(self.pid, signal.SIGKILL)
         os.waitpid(self.pid, 0)
         os.close(self._read_fd)
+
+
+def _die_with(parent: int) -> None:
+    """End this (child) process when ``parent`` ends, however it ends (Linux): a killed
+    training must not leave an optimisation running for minutes."""
+    if sys.platform.startswith("linux"):
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
+    if os.getppid() != parent:  # it ended before the line above ran
+        os._exit(1)
 
 
 def _describe_status(status: int) -> str:

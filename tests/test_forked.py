@@ -1,6 +1,9 @@
 """ForkedCall: a function run in a forked child, its value, its error, its death."""
 
 import os
+import subprocess
+import sys
+import time
 
 import pytest
 import torch
@@ -41,10 +44,38 @@ def test_a_child_that_dies_without_an_answer_is_named():
 
 
 def test_cancel_kills_a_running_child():
-    import time
-
     call = ForkedCall(lambda: time.sleep(60))
     start = time.perf_counter()
     call.cancel()
     call.cancel()  # twice is harmless
     assert time.perf_counter() - start < 10
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_the_child_ends_with_a_killed_parent():
+    """A training killed mid-optimisation leaves no forked optimisation behind."""
+    script = (
+        "import time\n"
+        "from pi_pilco.forked import ForkedCall\n"
+        "call = ForkedCall(lambda: time.sleep(60))\n"
+        "print(call.pid, flush=True)\n"
+        "time.sleep(60)\n"
+    )
+    parent = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    assert parent.stdout is not None
+    child = int(parent.stdout.readline())
+    parent.kill()
+    parent.wait()
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and _alive(child):
+        time.sleep(0.05)
+    assert not _alive(child)
+
+
+def _alive(pid):
+    # a zombie (killed, not yet reaped by init) counts as ended
+    try:
+        with open(f"/proc/{pid}/stat") as stat:
+            return stat.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
