@@ -8,10 +8,14 @@ Two parts:
 * **unit costs** at the study's cart-pole config (horizon 60, 50 RBF basis functions, θ
   augmented with sin/cos, one torch thread): one GP fit (100 iterations) and one policy
   value-and-gradient at ``n`` GP points, dense and with the sparse GP (inducing points).
-  An episode's policy optimisation is about (evaluations used) × (value and gradient):
-  two optimisations (the policy and one restart) of at most 150 L-BFGS iterations each.
+  An episode's policy optimisation is about (evaluations used) × (value and gradient);
+* with ``--episode N``: one whole episode's policy optimisation at ``N`` GP points with the
+  config's restarts (benchmarks/configs/pilco_cartpole.yaml), one after the other and with
+  ``parallel_restarts`` (the fresh starts in a second process), from the same data and
+  policy; the two must end at the same policy.
 
-Usage: ``python -m benchmarks.bench_cartpole_time [--sizes 160 320 640] [--out ...]``
+Usage: ``python -m benchmarks.bench_cartpole_time [--sizes 160 320 640] [--sparse-threshold
+100 --inducing] [--episode 320] [--cells benchmarks/results/paper_rerun/cells] [--out ...]``
 """
 
 from __future__ import annotations
@@ -28,10 +32,10 @@ RESULTS = Path(__file__).resolve().parent / "results" / "cartpole_time.json"
 CELLS = Path(__file__).resolve().parent / "results" / "paper" / "cells"
 
 
-def unit_costs(n: int, sparse_threshold: int, num_inducing: int, repeats: int) -> dict[str, Any]:
-    """GP fit and value-and-gradient seconds at ``n`` points (run in a fresh process)."""
+def _model_at(n: int, **settings: Any) -> Any:
+    """A cart-pole PiPILCO at the study's horizon and policy, its GP fitted on ``n`` points of
+    random-force episodes, its policy freshly initialised; returns ``(model, gp_fit_s)``."""
     import gymnasium as gym
-    import numpy as np
     import torch
 
     import pi_mdp  # noqa: F401  (registers the envs)
@@ -47,8 +51,7 @@ def unit_costs(n: int, sparse_threshold: int, num_inducing: int, repeats: int) -
         seed=0,
         policy_kwargs={"n_basis": 50},
         angle_observations=[[1, 2]],
-        sparse_threshold=sparse_threshold,
-        num_inducing=num_inducing,
+        **settings,
     )
     model._setup_learn(n, None, True, "bench", False)
     callback = model._init_callback(None)
@@ -61,6 +64,14 @@ def unit_costs(n: int, sparse_threshold: int, num_inducing: int, repeats: int) -
     model.dynamics.fit(model.inputs, model.targets, iterations=100)
     gp_fit = time.perf_counter() - start
     model._initialise_policy()
+    return model, gp_fit
+
+
+def unit_costs(n: int, sparse_threshold: int, num_inducing: int, repeats: int) -> dict[str, Any]:
+    """GP fit and value-and-gradient seconds at ``n`` points (run in a fresh process)."""
+    import numpy as np
+
+    model, gp_fit = _model_at(n, sparse_threshold=sparse_threshold, num_inducing=num_inducing)
 
     def value_and_grad() -> None:
         model.policy.zero_grad()
@@ -82,10 +93,44 @@ def unit_costs(n: int, sparse_threshold: int, num_inducing: int, repeats: int) -
     }
 
 
-def measured_cells() -> list[dict[str, Any]]:
-    """The committed cart-pole PILCO cells' time split."""
+def episode_costs(n: int) -> dict[str, Any]:
+    """One episode's policy optimisation at ``n`` points with the config's restarts, one
+    after the other and in two processes, from the same data and policy (fresh process)."""
+    import torch
+
+    from benchmarks.registry import algo_config
+
+    model_cfg = algo_config("pilco", "cartpole", None)["model"]
+    keys = ("policy_iterations", "policy_restarts", "restart_screen_iterations")
+    settings = {k: model_cfg[k] for k in (*keys, "sparse_threshold", "num_inducing")}
+    model, gp_fit = _model_at(n, **settings)
+    start_params = [p.detach().clone() for p in model.policy.parameters()]
+    generator = model._torch_gen.get_state()
+    out: dict[str, Any] = {"n": n, "gp_fit_s": gp_fit, **settings}
+    ends = []
+    for parallel in (False, True):
+        with torch.no_grad():
+            for p, v in zip(model.policy.parameters(), start_params, strict=True):
+                p.copy_(v)
+        model._torch_gen.set_state(generator)
+        model.parallel_restarts = parallel
+        start = time.perf_counter()
+        result = model._optimise_policy()
+        key = "parallel" if parallel else "sequential"
+        out[f"{key}_s"] = time.perf_counter() - start
+        out[f"{key}_best_loss"] = result["best_loss"]
+        if parallel:
+            out["branch_s"] = result["branch_seconds"]
+        ends.append([p.detach().clone() for p in model.policy.parameters()])
+    out["same_policy"] = all(torch.equal(a, b) for a, b in zip(*ends, strict=True))
+    out["speedup"] = out["sequential_s"] / out["parallel_s"]
+    return out
+
+
+def measured_cells(cells: Path = CELLS) -> list[dict[str, Any]]:
+    """The cart-pole PILCO cells' time split (``cells``: a study's ``cells/`` folder)."""
     rows = []
-    for path in sorted(CELLS.glob("cartpole-pilco-*/train.json")):
+    for path in sorted(cells.glob("cartpole-pilco-*/train.json")):
         record = json.loads(path.read_text())
         history = record["history"]
         gp = sum(h.get("gp_seconds", 0.0) for h in history)
@@ -102,6 +147,7 @@ def measured_cells() -> list[dict[str, Any]]:
                 "rest_s": wall - gp - policy,
                 "policy_s_per_episode": [round(h.get("policy_seconds", 0.0), 1) for h in history],
                 "n_data": [int(h["n_data"]) for h in history],
+                "parallel_restarts": any(h.get("parallel_restarts") for h in history),
             }
         )
     return rows
@@ -110,37 +156,72 @@ def measured_cells() -> list[dict[str, Any]]:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[160, 320, 640])
-    parser.add_argument("--inducing", type=int, nargs="+", default=[300, 200])
+    parser.add_argument(
+        "--sparse-threshold",
+        type=int,
+        default=10**9,
+        help="GP points above which the --sizes cases use the sparse GP (default: dense)",
+    )
+    parser.add_argument(
+        "--inducing",
+        type=int,
+        nargs="*",
+        default=[300, 200],
+        help="inducing points: of the --sizes cases' sparse GP (the first), and of extra "
+        "cases at the largest size with a sparse GP past 300 points (each)",
+    )
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument(
+        "--episode",
+        type=int,
+        nargs="*",
+        default=[],
+        metavar="N",
+        help="also time one episode's policy optimisation at N points, sequential and with "
+        "parallel restarts",
+    )
+    parser.add_argument("--cells", type=Path, default=CELLS, help="a study's cells/ folder")
     parser.add_argument("--case", nargs=3, type=int, help=argparse.SUPPRESS)
+    parser.add_argument("--episode-case", type=int, help=argparse.SUPPRESS)
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
     if args.case:
         n, threshold, inducing = args.case
         print(json.dumps(unit_costs(n, threshold, inducing, repeats=args.repeats)))
         return
+    if args.episode_case:
+        print(json.dumps(episode_costs(args.episode_case)))
+        return
 
     from benchmarks._io import command_line, machine, write_json_atomic
 
-    cases = [(n, 10**9, 300) for n in args.sizes]
-    cases += [(max(args.sizes), 300, m) for m in args.inducing]
-    units = []
-    for n, threshold, inducing in cases:
+    size_inducing = args.inducing[0] if args.inducing else 300
+    cases = [(n, args.sparse_threshold, size_inducing) for n in args.sizes]
+    if args.sparse_threshold >= 10**9:
+        cases += [(max(args.sizes), 300, m) for m in args.inducing]
+
+    def fresh_process(flags: list[str]) -> dict[str, Any]:
         proc = subprocess.run(
-            [sys.executable, "-m", "benchmarks.bench_cartpole_time", "--case", str(n),
-             str(threshold), str(inducing), "--repeats", str(args.repeats)],
+            [sys.executable, "-m", "benchmarks.bench_cartpole_time", *flags],
             capture_output=True, text=True, check=False,
         )  # fmt: skip
         if proc.returncode != 0:
-            raise RuntimeError(f"case n={n} failed:\n{proc.stderr[-3000:]}")
-        row = json.loads(proc.stdout.strip().splitlines()[-1])
-        units.append(row)
+            raise RuntimeError(f"{flags} failed:\n{proc.stderr[-3000:]}")
+        row: dict[str, Any] = json.loads(proc.stdout.strip().splitlines()[-1])
         print(json.dumps(row), flush=True)
+        return row
+
+    units = [
+        fresh_process(["--case", str(n), str(t), str(m), "--repeats", str(args.repeats)])
+        for n, t, m in cases
+    ]
+    episodes = [fresh_process(["--episode-case", str(n)]) for n in args.episode]
     out = {
         "command": command_line(),
         "machine": machine(),
-        "measured_cells": measured_cells(),
+        "measured_cells": measured_cells(args.cells),
         "unit_costs": units,
+        "episodes": episodes,
         "evaluation": "benchmarks/results/evaluation_speed.json (12 100 cart-pole episodes)",
     }
     write_json_atomic(args.out, out)
