@@ -30,6 +30,8 @@ from typing import Any
 
 RESULTS = Path(__file__).resolve().parent / "results" / "cartpole_time.json"
 CELLS = Path(__file__).resolve().parent / "results" / "paper" / "cells"
+#: a sparse threshold no case reaches: the dense GP
+DENSE = 10**9
 
 
 def _model_at(n: int, **settings: Any) -> Any:
@@ -129,6 +131,8 @@ def episode_costs(n: int) -> dict[str, Any]:
 
 def measured_cells(cells: Path = CELLS) -> list[dict[str, Any]]:
     """The cart-pole PILCO cells' time split (``cells``: a study's ``cells/`` folder)."""
+    from benchmarks.reliability import parallel_restarts_of
+
     rows = []
     for path in sorted(cells.glob("cartpole-pilco-*/train.json")):
         record = json.loads(path.read_text())
@@ -147,7 +151,7 @@ def measured_cells(cells: Path = CELLS) -> list[dict[str, Any]]:
                 "rest_s": wall - gp - policy,
                 "policy_s_per_episode": [round(h.get("policy_seconds", 0.0), 1) for h in history],
                 "n_data": [int(h["n_data"]) for h in history],
-                "parallel_restarts": any(h.get("parallel_restarts") for h in history),
+                "parallel_restarts": parallel_restarts_of(record),
             }
         )
     return rows
@@ -159,7 +163,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--sparse-threshold",
         type=int,
-        default=10**9,
+        default=DENSE,
         help="GP points above which the --sizes cases use the sparse GP (default: dense)",
     )
     parser.add_argument(
@@ -197,7 +201,7 @@ def main(argv: list[str] | None = None) -> None:
 
     size_inducing = args.inducing[0] if args.inducing else 300
     cases = [(n, args.sparse_threshold, size_inducing) for n in args.sizes]
-    if args.sparse_threshold >= 10**9:
+    if args.sparse_threshold >= DENSE:
         cases += [(max(args.sizes), 300, m) for m in args.inducing]
 
     def fresh_process(flags: list[str]) -> dict[str, Any]:

@@ -96,7 +96,8 @@ class PILCOSettings:
         second process while this one optimises the warm start (POSIX only). The result is
         bit-identical to running them one after the other (on one machine, at one thread
         count), and an episode's optimisation takes the longer of the two branches instead
-        of their sum (about 0.55 of it with three screened restarts). For a run that has two
+        of their sum (0.65 of it, 1.55× faster, for a cart-pole episode with three screened
+        restarts). For a run that has two
         cores to itself; beside other runs it only makes them share the cores.
     :param propagation: how the predicted return is computed: ``"moments"``, PILCO's analytic
         moment matching (one Gaussian per step), or ``"particles"``, MC-PILCO's estimator

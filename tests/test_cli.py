@@ -40,6 +40,16 @@ TINY_PILCO = {
 }
 
 
+def tiny_sets():
+    """TINY_PILCO as pi-bench --set arguments (JSON values are YAML)."""
+    return [
+        arg
+        for section, entries in TINY_PILCO.items()
+        for key, value in entries.items()
+        for arg in ("--set", f"{section}.{key}={json.dumps(value)}")
+    ]
+
+
 def tiny_study(tmp_path, seeds=(0,), grids=("mass_length", "length", "mass")):
     study = {
         "systems": ["pendulum"],
@@ -165,13 +175,7 @@ def test_a_study_folder_takes_more_seeds_and_pairs(tmp_path):
 
 def test_train_twice_into_one_folder_with_two_seeds(tmp_path):
     out = tmp_path / "runs"
-    # TINY_PILCO as --set pairs (JSON values are YAML)
-    sets = [
-        arg
-        for section, entries in TINY_PILCO.items()
-        for key, value in entries.items()
-        for arg in ("--set", f"{section}.{key}={json.dumps(value)}")
-    ]
+    sets = tiny_sets()
     for seed in ("0", "1"):
         main(["train", "--algo", "pilco", "--env", "pendulum", "--seed", seed, *sets,
               "--out", str(out)])  # fmt: skip
@@ -183,12 +187,7 @@ def test_parallel_restarts_are_a_way_to_run_not_a_config(tmp_path):
     """--parallel-restarts trains the same cell (the same config, policy and data) in two
     processes, records it per episode, and a resumed or repeated run may choose otherwise;
     in a config it is refused."""
-    sets = [
-        arg
-        for section, entries in TINY_PILCO.items()
-        for key, value in entries.items()
-        for arg in ("--set", f"{section}.{key}={json.dumps(value)}")
-    ]
+    sets = tiny_sets()
     records = []
     for out, flag in ((tmp_path / "a", []), (tmp_path / "b", ["--parallel-restarts"])):
         main(["train", "--algo", "pilco", "--env", "pendulum", *sets, "--out", str(out),
