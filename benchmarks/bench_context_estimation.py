@@ -98,13 +98,11 @@ def main() -> None:
     env = pi_mdp.PiMDPWrapper(gym.make("pi_mdp/Pendulum-v0"))
     model = PiPILCO.load(args.model, env=env)
     model.training_context = model.training_context or {"m": 1.0, "l": 1.0, "g": 10.0}
-    estimator = GPContextEstimator(
-        model,
-        estimate=("m", "l"),
-        fixed={"g": 10.0},
-        window=args.window,
-        iterations=args.iterations,
-    )
+    from benchmarks.cell_run import ESTIMATOR_SETTINGS
+
+    settings = {**ESTIMATOR_SETTINGS["pendulum"], "window": args.window}
+    settings["iterations"] = args.iterations
+    estimator = GPContextEstimator(model, estimate=("m", "l"), fixed={"g": 10.0}, **settings)
     multipliers = np.linspace(0.5, 1.5, args.grid)
     rows = []
     for i, a_m in enumerate(multipliers):
@@ -134,8 +132,7 @@ def main() -> None:
         "command": command_line(),
         "machine": machine(),
         "model": args.model,
-        "window": args.window,
-        "iterations": args.iterations,
+        "settings": settings,
         "summary": summary,
         "contexts": rows,
     }

@@ -66,7 +66,7 @@ def main() -> None:
     if record["env_id"] != "pi_mdp/Pendulum-v0" or record["variant"] != "pi":
         raise SystemExit(f"{folder}: the benchmark takes a pendulum Π cell")
     cell = Cell("pendulum", record["algo"], "pi", int(record["seed"]))
-    settings: dict[str, Any] = dict(ESTIMATOR_SETTINGS)
+    settings: dict[str, Any] = dict(ESTIMATOR_SETTINGS["pendulum"])
     if args.iterations is not None:
         settings["iterations"] = args.iterations
     settings["skip_uninformative"] = not args.no_skip

@@ -37,7 +37,7 @@ def cell_context_estimator(
     :param folder: its folder.
     :param interval: the policy's control interval (the estimator's transition length).
     :param settings: keyword arguments of :class:`pi_pilco.GPContextEstimator` (default
-        :data:`ESTIMATOR_SETTINGS`).
+        :data:`ESTIMATOR_SETTINGS` of the cell's system).
     """
     import gymnasium as gym
 
@@ -45,7 +45,7 @@ def cell_context_estimator(
     from benchmarks.registry import POLE_KEYS
     from pi_pilco import GPContextEstimator, PiPILCO, collect_pi_transitions, fit_pi_dynamics
 
-    settings = ESTIMATOR_SETTINGS if settings is None else settings
+    settings = ESTIMATOR_SETTINGS[cell.system] if settings is None else settings
     env = pi_mdp.PiMDPWrapper(gym.make(cell.env_id))
     names = POLE_KEYS[cell.env_id]
     if cell.algo == "pilco":
@@ -137,7 +137,16 @@ def _load_sb3_cell(cell: Cell, folder: Path, env: Any) -> Any:
 
 #: the online context estimator of ``pi-bench evaluate --context estimated`` (each file records
 #: these)
-ESTIMATOR_SETTINGS: dict[str, Any] = {"window": 20, "iterations": 1}
+#: keyword arguments of :class:`pi_pilco.GPContextEstimator` per system. The pendulum advances
+#: by one explicit Euler step per control step, whose velocity increment is linear in the
+#: step: the linear time scaling; the cart-pole's MuJoCo physics takes ten substeps per
+#: transition, near a continuous flow: the midpoint (default). Its sparse GP's noise is about
+#: 1000 times larger relative to its signal than the pendulum's, so its model error starts
+#: (and its prior sits) at 10 times the noise instead of 100.
+ESTIMATOR_SETTINGS: dict[str, dict[str, Any]] = {
+    "pendulum": {"window": 20, "iterations": 1, "time_scaling": "linear"},
+    "cartpole": {"window": 20, "iterations": 1, "model_error": 10.0},
+}
 
 
 def evaluate_cell(

@@ -39,10 +39,14 @@ rests, most updates are such, which makes batched evaluations about three times 
 
 **The control step.** The env's step ``dt`` is fixed in seconds, so the Π-time of one step,
 ``dt·√(g/l)`` on the pendulum, changes with the context: the GP learned increments over the
-nominal Π-step. With ``time_scaling=True`` (default) the predicted increment is scaled to the
-Π-step of the candidate context, ``r(c) = dt_Π(c)/dt_Π(c_train)`` (first order in the step);
-with ``False`` the estimator makes the same approximation as the transferred policy (the
-Π-dynamics per step do not depend on the context), which biases the estimate of the time scale.
+nominal Π-step ``τ₀``, and a candidate context's step is ``r·τ₀`` with
+``r(c) = dt_Π(c)/dt_Π(c_train)``. With ``time_scaling="midpoint"`` (default) the predicted
+increment is ``r·μ(x + ½(r-1)·μ(x))``, the GP's mean taken half the extra Π-time along its
+own prediction: exact to second order in the step. ``"linear"``, ``r·μ(x)``, is exact to
+first order only; on the cart-pole (a Π-step of 0.31 at the nominal pole) it pulls the
+length estimate a third of the way back to the nominal length. ``"none"`` makes the same
+approximation as the transferred policy (the Π-dynamics per step do not depend on the
+context), which biases the estimate of the time scale.
 """
 
 from __future__ import annotations
@@ -57,7 +61,12 @@ import torch
 from pi_mdp import PiTransform
 from pi_pilco.context_window import ContextBatch, enter, refit
 from pi_pilco.gp import GPDynamicsModel
-from pi_pilco.pi_likelihood import PiTransitionLikelihood, predictive_posterior
+from pi_pilco.pi_likelihood import (
+    TIME_SCALINGS,
+    PiTransitionLikelihood,
+    TimeScaling,
+    predictive_posterior,
+)
 
 __all__ = ["ContextBatch", "GPContextEstimator"]
 
@@ -87,8 +96,16 @@ class GPContextEstimator:
         e either way is one standard deviation: a weak prior).
     :param iterations: Fisher-scoring steps per update (warm-started from the last estimate).
     :param max_step: largest change of a log parameter per step.
-    :param time_scaling: scale predicted increments to the candidate context's Π-step (see the
-        module docstring).
+    :param time_scaling: how the GP's increment over the training context's Π-step is carried
+        to the candidate context's: ``"midpoint"`` (default, second order in the step),
+        ``"linear"`` (first order) or ``"none"`` (see the module docstring).
+    :param dof: degrees of freedom of the Student-t likelihood of a transition (default 10):
+        transitions the Π-dynamics cannot explain weigh little (see the module docstring).
+        None: a Gaussian likelihood.
+    :param model_error: centre of the prior of the model-error variance (and its first
+        estimate), in multiples of the GP's noise variance. Early updates rest on few
+        transitions, and a large error lets the log-Jacobian of Φ_Π pull the length scale
+        down; the study uses 10 on the cart-pole, whose sparse GP's noise is larger.
     :param bounds: valid range ``(low, high)`` of each estimated variable; an estimate outside
         is clipped to it and flagged in :attr:`diagnostics` (default: a factor 10 around the
         prior).
@@ -128,7 +145,9 @@ class GPContextEstimator:
         prior_std: float = 1.0,
         iterations: int = 1,
         max_step: float = 0.5,
-        time_scaling: bool = True,
+        time_scaling: TimeScaling = "midpoint",
+        dof: float | None = 10.0,
+        model_error: float = 100.0,
         bounds: Mapping[str, tuple[float, float]] | None = None,
         inducing_points: int | None = None,
         keep: Literal["informative", "recent"] = "informative",
@@ -198,7 +217,28 @@ class GPContextEstimator:
         self.window, self.transition_steps, self.iterations = window, steps, iterations
         self.max_step = float(max_step)
         self.prior_std = float(prior_std)
-        self.time_scaling = bool(time_scaling)
+        if time_scaling not in TIME_SCALINGS:
+            raise ValueError(
+                f"GPContextEstimator: time_scaling must be one of {TIME_SCALINGS}, got "
+                f"{time_scaling!r}"
+            )
+        self.time_scaling: TimeScaling = time_scaling
+        if dof is not None and not (
+            isinstance(dof, int | float) and not isinstance(dof, bool) and 0 < dof < math.inf
+        ):
+            raise ValueError(
+                f"GPContextEstimator: dof must be a positive number or None, got {dof!r}"
+            )
+        self.dof = None if dof is None else float(dof)
+        if not (
+            isinstance(model_error, int | float)
+            and not isinstance(model_error, bool)
+            and 0 < model_error < math.inf
+        ):
+            raise ValueError(
+                f"GPContextEstimator: model_error must be a positive number, got {model_error!r}"
+            )
+        self.model_error = float(model_error)
         if keep not in ("informative", "recent"):
             raise ValueError(
                 f"GPContextEstimator: keep must be 'informative' or 'recent', got {keep!r}"
@@ -231,6 +271,9 @@ class GPContextEstimator:
             state_obs,
             self.training_context,
             time_scaling=self.time_scaling,
+            angle_pairs=() if self.layout is None else self.layout.pairs,
+            dof=self.dof,
+            model_error=self.model_error,
             prior_std=self.prior_std,
             max_step=self.max_step,
         )

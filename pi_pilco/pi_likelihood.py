@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, Literal
 
 import torch
 
@@ -25,10 +25,13 @@ from pi_pilco.gp.posterior import (
     se_kernel,
 )
 
-__all__ = ["PiTransitionLikelihood", "predictive_posterior"]
+__all__ = ["TIME_SCALINGS", "PiTransitionLikelihood", "predictive_posterior"]
 
 DTYPE = torch.float64
 _LOG_2PI = math.log(2 * math.pi)
+#: how the predicted Π increment is carried to the candidate context's Π-step
+TIME_SCALINGS = ("midpoint", "linear", "none")
+TimeScaling = Literal["midpoint", "linear", "none"]
 
 
 class PiTransitionLikelihood:
@@ -41,7 +44,21 @@ class PiTransitionLikelihood:
     :param state_obs: the observation index of each GP output (the state the GP predicts
         increments of).
     :param training_context: the context of the GP's data.
-    :param time_scaling: scale predicted increments to the candidate's Π-step.
+    :param time_scaling: how the GP's increment over the training context's Π-step ``τ₀`` is
+        carried to the candidate's ``r·τ₀``: ``"midpoint"`` ``r·μ(x + ½(r-1)·μ(x))`` (exact
+        to second order in the step), ``"linear"`` ``r·μ(x)`` (first order), ``"none"``
+        ``μ(x)`` (the transferred policy's approximation).
+    :param angle_pairs: ``(cos index, sin index)`` of each angle among the observations, the
+        GP inputs an angle's increment moves (``"midpoint"`` advances the inputs by a part of
+        the predicted increment).
+    :param dof: degrees of freedom ``ν`` of a Student-t likelihood of each Π increment (scale
+        ``r²v + error``, the outputs independent): an increment the Π-dynamics cannot explain
+        (the cart-pole's cart against the end of its rail, which the Π transform does not
+        scale) weighs ``(ν + 1)/(ν + z²)`` of a fitting one, ``z²`` its squared standardised
+        residual. Independent outputs, because a joint ``z²`` lets one misfit output silence
+        the others. None: the Gaussian likelihood.
+    :param model_error: centre of the log-normal prior of the model-error variance, in
+        multiples of the GP's noise variance (also the first estimate of it).
     :param prior_std: std of the log-normal prior of the estimated variables (log units).
     :param max_step: largest change of a log parameter per Fisher step.
     """
@@ -54,10 +71,20 @@ class PiTransitionLikelihood:
         state_obs: Sequence[int],
         training_context: Mapping[str, float],
         *,
-        time_scaling: bool = True,
+        time_scaling: TimeScaling = "midpoint",
+        angle_pairs: Sequence[tuple[int, int]] = (),
+        dof: float | None = 10.0,
+        model_error: float = 100.0,
         prior_std: float = 1.0,
         max_step: float = 0.5,
     ) -> None:
+        if time_scaling not in TIME_SCALINGS:
+            raise ValueError(f"time_scaling must be one of {TIME_SCALINGS}, got {time_scaling!r}")
+        if dof is not None and not (
+            isinstance(dof, int | float) and not isinstance(dof, bool) and 0 < dof < math.inf
+        ):
+            raise ValueError(f"dof must be a positive number or None, got {dof!r}")
+        self.dof = None if dof is None else float(dof)
         self.posterior = posterior
         self.time_scaling = time_scaling
         self.prior_std = prior_std
@@ -70,9 +97,9 @@ class PiTransitionLikelihood:
         # the latent variance α² - kᵀK⁻¹k is rounding below ~1e-7 α² near the GP's data
         # (K is ill-conditioned there); a floor keeps the likelihood from resolving rounding
         self._latent_floor = 1e-6 * posterior.signal_variance[:, None]
-        #: prior centre of the log model error: 100 x the GP's noise (the GP is fitted to
-        #: near-deterministic data at one Π-step; increments at another context deviate more)
-        self.log_error0 = torch.log(100.0 * posterior.noise_variance)
+        #: prior centre of the log model error, a multiple of the GP's noise (the GP is fitted
+        #: to near-deterministic data at one Π-step; increments at another context deviate more)
+        self.log_error0 = torch.log(model_error * posterior.noise_variance)
         # log context = log prior + (θ - log prior[estimated]) @ select: linear in θ
         self._select = torch.zeros(len(self._est_idx), len(names), dtype=DTYPE)
         self._select[range(len(self._est_idx)), self._est_idx] = 1.0
@@ -92,9 +119,20 @@ class PiTransitionLikelihood:
         self._d_log_k_z = self._d_log_k[:, self._state_obs]
         self._d_log_r = (
             self._select @ self._time_exp
-            if time_scaling
+            if time_scaling != "none"
             else torch.zeros(len(self._est_idx), dtype=DTYPE)
         )
+        # the GP inputs a state increment moves, (E, D), and for angles the (cos, sin) inputs
+        # whose rotation by the angle's increment is linearised at the current input
+        dim = self.input_exp.shape[0]
+        self._advance = torch.zeros(len(self._state_obs), dim, dtype=DTYPE)
+        self._angles: list[tuple[int, int, int]] = []  # (state index, cos input, sin input)
+        cosines = {c: (c, s) for c, s in angle_pairs}
+        for j, obs in enumerate(self._state_obs):
+            if obs in cosines:
+                self._angles.append((j, *cosines[obs]))
+            else:
+                self._advance[j, obs] = 1.0
 
     def terms(
         self,
@@ -119,7 +157,8 @@ class PiTransitionLikelihood:
         :param jacobians: also return ``∂res/∂params`` and ``∂var/∂params``, ``(B, W, E, P)``.
         :param frozen: the GP variances (noise included) to use instead of computing them,
             ``(B, W, E)`` (the estimator's ``frozen_variance``).
-        :return: ``Δz_Π - r·μ`` and ``r²·v + error`` ``(B, W, E)``, ``Σ log k_z`` ``(B,)``, and
+        :return: ``Δz_Π - r·μ`` (``μ`` at the advanced inputs with ``"midpoint"``) and
+            ``r²·v + error`` ``(B, W, E)``, ``Σ log k_z`` ``(B,)``, and
             the Jacobians or None.
         """
         d = len(self._est_idx)
@@ -130,13 +169,15 @@ class PiTransitionLikelihood:
         log_k_z = log_k[:, self._state_obs]
         delta_pi = delta * torch.exp(log_k_z)[:, None, :]
         b, w, dim = x.shape
-        if self.time_scaling:
+        if self.time_scaling != "none":
             r = torch.exp((log_context - self._log_train) @ self._time_exp)[:, None, None]
         else:
             r = torch.ones((b, 1, 1), dtype=DTYPE)
         mp = self.posterior
         flat = x_pi.reshape(b * w, dim)
         floor = self._latent_floor
+        midpoint = self.time_scaling == "midpoint"
+        d_mean: torch.Tensor | None = None
         if frozen is not None:
             mean, d_mean = predictive_mean_with_input_gradients(mp, flat, self._centre)
             gp_var = frozen
@@ -149,24 +190,45 @@ class PiTransitionLikelihood:
                 mean, latent = predictive(mp, flat, self._centre)
             gp_var = (latent.clamp_min(floor) + mp.noise_variance[:, None]).mT.reshape(b, w, -1)
         mean = mean.mT.reshape(b, w, -1)
+        a_k, a_z, a_r = self._d_log_k, self._d_log_k_z, self._d_log_r
+        if jacobians:
+            assert d_mean is not None
+            # the GP's sensitivity to each log input scale: ∂μ/∂x · x, then (B, W, E, d)
+            s_mean = d_mean.permute(1, 0, 2).reshape(b, w, -1, dim) * x_pi[:, :, None, :]
+            d_mean_theta = s_mean @ a_k.mT
+        if midpoint:
+            # μ at the inputs advanced by half the extra Π-time: x + ½(r-1)·μ(x)
+            half = 0.5 * (r - 1.0)
+            move = self._input_move(x_pi)  # (B, W, E, D)
+            x_mid = x_pi + half * (mean[..., None, :] @ move)[..., 0, :]
+            mean_mid, d_mid = predictive_mean_with_input_gradients(
+                mp, x_mid.reshape(b * w, dim), self._centre
+            )
+            pred = mean_mid.mT.reshape(b, w, -1)
+            if jacobians:
+                # ∂x_mid/∂θ = x_Π⊙a_k + (∂½(r-1)/∂θ · μ + ½(r-1)·∂μ/∂θ) through ``move``
+                d_half = 0.5 * r[..., None] * a_r  # (B, 1, 1, d)
+                d_step = d_half * mean[..., None] + half[..., None] * d_mean_theta  # (B,W,E,d)
+                d_x_mid = x_pi[:, :, None, :] * a_k + d_step.mT @ move  # (B, W, d, D)
+                jac_mid = d_mid.permute(1, 0, 2).reshape(b, w, -1, dim)
+                d_pred_theta = jac_mid @ d_x_mid.mT  # (B, W, E, d)
+        else:
+            pred = mean
+            if jacobians:
+                d_pred_theta = d_mean_theta
         error = torch.exp(log_error)[:, None, :]
-        res = delta_pi - r * mean
+        res = delta_pi - r * pred
         var = gp_var * r**2 + error
         log_jac = log_k_z.sum(-1)
         if not jacobians:
             return res, var, log_jac, None
-        a_k, a_z, a_r = self._d_log_k, self._d_log_k_z, self._d_log_r
-        # the GP's sensitivity to each log input scale: ∂μ/∂x · x  (B, W, E, D)
-        s_mean = d_mean.permute(1, 0, 2).reshape(b, w, -1, dim) * x_pi[:, :, None, :]
         if frozen is None:
             s_var = d_latent.permute(1, 0, 2).reshape(b, w, -1, dim) * x_pi[:, :, None, :]
             s_var = s_var * (latent > floor).mT.reshape(b, w, -1, 1)  # the clamp's zero slope
         else:
             s_var = torch.zeros_like(s_mean)
         j_res_theta = (
-            delta_pi[..., None] * a_z.mT
-            - (r * mean)[..., None] * a_r
-            - r[..., None] * (s_mean @ a_k.mT)
+            delta_pi[..., None] * a_z.mT - (r * pred)[..., None] * a_r - r[..., None] * d_pred_theta
         )
         j_var_theta = 2.0 * (gp_var * r**2)[..., None] * a_r + (r**2)[..., None] * (s_var @ a_k.mT)
         n_err = log_error.shape[1]
@@ -179,14 +241,43 @@ class PiTransitionLikelihood:
             (torch.cat([j_res_theta, j_res_err], -1), torch.cat([j_var_theta, j_var_err], -1)),
         )
 
+    def _input_move(self, x_pi: torch.Tensor) -> torch.Tensor:
+        """How a Π state increment moves the Π GP inputs ``x_pi (B, W, D)``: ``(B, W, E, D)``;
+        an angle's increment rotates its (cos, sin) inputs, linearised at ``x_pi``."""
+        move = self._advance.expand(*x_pi.shape[:2], -1, -1)
+        if not self._angles:
+            return move
+        move = move.clone()
+        for j, c, s in self._angles:
+            move[:, :, j, c] = -x_pi[:, :, s]
+            move[:, :, j, s] = x_pi[:, :, c]
+        return move
+
+    def transition_log_density(self, res: torch.Tensor, var: torch.Tensor) -> torch.Tensor:
+        """Log density of each transition's ``E`` Π increments from :meth:`terms`' residuals
+        and variances ``(B, W, E)``: ``(B, W)``, a product of Gaussians or of Student-t
+        densities (``dof``)."""
+        if self.dof is None:
+            return -0.5 * (res.pow(2) / var + var.log() + _LOG_2PI).sum(-1)
+        nu = self.dof
+        const = math.lgamma(0.5 * (nu + 1)) - math.lgamma(0.5 * nu) - 0.5 * math.log(nu * math.pi)
+        z2 = res.pow(2) / var
+        return (const - 0.5 * (nu + 1) * torch.log1p(z2 / nu) - 0.5 * var.log()).sum(-1)
+
+    def robust_weights(self, res: torch.Tensor, var: torch.Tensor) -> torch.Tensor:
+        """Each increment's weight in the score, ``(ν + 1)/(ν + z²)`` (1 for the Gaussian),
+        ``(B, W, E)``."""
+        if self.dof is None:
+            return torch.ones_like(res)
+        return (self.dof + 1.0) / (self.dof + res.pow(2) / var)
+
     def log_density(
         self, params: torch.Tensor, x: torch.Tensor, delta: torch.Tensor, log_prior: torch.Tensor
     ) -> torch.Tensor:
         """Log density of all ``W`` increments of each episode at ``params``, the log-Jacobian
         of Φ_Π included, without priors, ``(B,)``; always with the exact GP variance."""
         res, var, log_jac, _ = self.terms(params, x, delta, log_prior)
-        log_n = -0.5 * (res.pow(2) / var + var.log() + _LOG_2PI)
-        return log_n.sum((1, 2)) + x.shape[1] * log_jac
+        return self.transition_log_density(res, var).sum(-1) + x.shape[1] * log_jac
 
     def log_posterior(
         self,
@@ -199,11 +290,11 @@ class PiTransitionLikelihood:
     ) -> torch.Tensor:
         """Log posterior ``(B,)`` from :meth:`terms`' outputs (``mask (B, W)``: kept rows)."""
         d = len(self._est_idx)
-        log_n = -0.5 * (res.pow(2) / var + var.log() + _LOG_2PI)
+        log_n = self.transition_log_density(res, var)
         z_theta = (params[:, :d] - log_prior[:, self._est_idx]) / self.prior_std
         z_error = (params[:, d:] - self.log_error0) / 3.0
         return (
-            (log_n.sum(-1) * mask).sum(-1)
+            (log_n * mask).sum(-1)
             + mask.sum(-1) * log_jac
             - 0.5 * z_theta.pow(2).sum(-1)
             - 0.5 * z_error.pow(2).sum(-1)
@@ -228,11 +319,18 @@ class PiTransitionLikelihood:
         assert jac is not None
         j_res, j_var = jac  # (B, W, E, P)
         m = mask[:, :, None, None]
+        weight = self.robust_weights(res, var)[..., None]  # iteratively reweighted
         inv = (1.0 / var)[..., None]
         r = res[..., None]
-        grad = (m * (-r * inv * j_res + 0.5 * (r.pow(2) * inv - 1.0) * inv * j_var)).sum((1, 2))
+        grad = (
+            m
+            * (
+                weight * (-r * inv * j_res + 0.5 * r.pow(2) * inv.pow(2) * j_var)
+                - 0.5 * inv * j_var
+            )
+        ).sum((1, 2))
         grad[:, :d] += mask.sum(-1, keepdim=True) * self._d_log_k_z.sum(-1)
-        a = (m * inv).sqrt() * j_res
+        a = (m * weight * inv).sqrt() * j_res
         c = (0.5 * m).sqrt() * inv * j_var
         curvature = torch.einsum("bwep,bweq->bpq", a, a) + torch.einsum("bwep,bweq->bpq", c, c)
         information = (a[..., :d].pow(2) + c[..., :d].pow(2)).sum((2, 3))
@@ -252,6 +350,8 @@ class PiTransitionLikelihood:
         _, var, _, jac = self.terms(params, x, delta, log_prior, True, frozen)
         assert jac is not None
         res_part = (jac[0][..., :d].pow(2) / var[..., None]).sum((2, 3))
+        if self.dof is not None:  # the largest robust weight
+            res_part = res_part * (self.dof + 1.0) / self.dof
         return res_part + 2.0 * var.shape[-1] * self._d_log_r.pow(2).sum()
 
     def score(

@@ -45,9 +45,11 @@ def scales(context: Mapping[str, float]) -> tuple[float, float]:
 
 
 def estimate_after(pendulum_gp, context, steps: int, **kwargs) -> GPContextEstimator:
-    """The (m, l) estimator with g fixed after ``steps`` random-torque transitions."""
+    """The (m, l) estimator with g fixed after ``steps`` random-torque transitions; with the
+    linear time scaling: the pendulum advances by one explicit Euler step per control step,
+    whose velocity increment is exactly linear in the step."""
     gp, transform = pendulum_gp
-    kwargs = {"window": 60, **kwargs}
+    kwargs = {"window": 60, "time_scaling": "linear", **kwargs}
     est = GPContextEstimator(
         gp,
         estimate=("m", "l"),
@@ -76,8 +78,48 @@ def test_time_scaling_is_what_makes_the_estimate_right(pendulum_gp):
     """Without scaling the increments to the candidate's Π-step (dt·√(g/l) changes with l),
     the estimate of a long pendulum is off by far more than 5 %."""
     context = {"m": 1.4, "l": 0.6, "g": 10.0}
-    est = estimate_after(pendulum_gp, context, 60, time_scaling=False)
+    est = estimate_after(pendulum_gp, context, 60, time_scaling="none")
     assert abs(scales(est.context)[1] / scales(context)[1] - 1) > 0.2
+
+
+@pytest.mark.parametrize("time_scaling", ["midpoint", "linear"])
+def test_both_time_scalings_recover_the_scales(pendulum_gp, time_scaling):
+    context = {"m": 0.7, "l": 1.3, "g": 10.0}
+    est = estimate_after(pendulum_gp, context, 120, time_scaling=time_scaling)
+    for got, true in zip(scales(est.context), scales(context), strict=True):
+        assert abs(got / true - 1) < 0.05
+
+
+@pytest.mark.parametrize("dof", [None, 10.0, 3.0])
+def test_transition_density_is_the_gaussian_or_student_t(pendulum_gp, dof):
+    """Each transition's density is the product of its increments' Gaussian or Student-t
+    densities (scipy's), and a misfit increment's weight in the score is
+    ``(ν + 1)/(ν + z²)``."""
+    from scipy import stats
+
+    from pi_pilco.pi_likelihood import PiTransitionLikelihood
+
+    est = _estimator_with_data(pendulum_gp)
+    _, transform = pendulum_gp
+    lik = PiTransitionLikelihood(
+        est.likelihood.posterior, transform, est._est_idx, est._state_obs, NOMINAL, dof=dof
+    )
+    rng = np.random.default_rng(0)
+    res = torch.as_tensor(rng.normal(size=(2, 5, 3)) * 0.3)
+    var = torch.as_tensor(rng.uniform(0.01, 0.2, size=(2, 5, 3)))
+    got = lik.transition_log_density(res, var).numpy()
+    for b in range(2):
+        for w in range(5):
+            scale = np.sqrt(var[b, w].numpy())
+            if dof is None:
+                ref = stats.norm(0.0, scale).logpdf(res[b, w].numpy()).sum()
+            else:
+                ref = stats.t(dof, 0.0, scale).logpdf(res[b, w].numpy()).sum()
+            assert got[b, w] == pytest.approx(ref, rel=1e-10)
+    weights = lik.robust_weights(res, var)
+    z2 = res**2 / var
+    expected = torch.ones_like(z2) if dof is None else (dof + 1) / (dof + z2)
+    torch.testing.assert_close(weights, expected)
 
 
 def test_contexts_with_equal_phi_have_equal_likelihood(pendulum_gp):
@@ -186,6 +228,11 @@ def test_estimator_refuses_a_natural_model():
         ({"estimate": ("m",), "max_step": -1.0}, "max_step must be a positive number, got -1.0"),
         ({"estimate": ("m",), "bounds": {"l": (0.5, 2.0)}}, "bounds for 'l', which is not"),
         ({"estimate": ("m",), "bounds": {"m": (2.0, 1.0)}}, r"bounds\['m'\] must be 0 < low"),
+        ({"estimate": ("m",), "time_scaling": True}, "time_scaling must be one of .* got True"),
+        ({"estimate": ("m",), "time_scaling": "cubic"}, "time_scaling must be one of"),
+        ({"estimate": ("m",), "dof": 0.0}, "dof must be a positive number or None, got 0.0"),
+        ({"estimate": ("m",), "dof": "t"}, "dof must be a positive number or None, got 't'"),
+        ({"estimate": ("m",), "model_error": -1.0}, "model_error must be a positive number"),
     ],
 )
 def test_estimator_bad_input(pendulum_gp, kwargs, message):
@@ -236,32 +283,84 @@ def test_held_actions_make_one_transition(pendulum_gp):
     assert est.diagnostics["transitions"] == 2
 
 
-def _estimator_with_data(pendulum_gp, steps: int = 12) -> GPContextEstimator:
-    est = estimate_after(pendulum_gp, {"m": 0.8, "l": 1.3, "g": 10.0}, steps)
-    return est
+def _estimator_with_data(pendulum_gp, steps: int = 12, **kwargs) -> GPContextEstimator:
+    return estimate_after(pendulum_gp, {"m": 0.8, "l": 1.3, "g": 10.0}, steps, **kwargs)
 
 
-def test_fisher_scoring_gradient_is_the_exact_gradient(pendulum_gp):
+@pytest.mark.parametrize(
+    ("time_scaling", "dof", "frozen", "angles"),
+    [
+        ("midpoint", 10.0, False, False),
+        ("midpoint", 10.0, True, False),
+        ("midpoint", None, True, True),
+        ("midpoint", 4.0, False, True),
+        ("linear", None, False, False),
+        ("linear", 10.0, True, False),
+        ("none", 10.0, False, False),
+    ],
+)
+def test_fisher_scoring_gradient_is_the_exact_gradient(
+    pendulum_gp, time_scaling, dof, frozen, angles
+):
     """The Fisher-scoring step's gradient equals autograd's gradient of the log posterior, and
-    its curvature is symmetric positive definite. (A model error well above the rounding of
-    the GP's latent variance near its data, whose derivatives differ by rounding between the
-    two.)"""
+    its curvature is symmetric positive definite, for every time scaling, the Gaussian and
+    Student-t likelihoods, frozen and exact variances, and with an angle's (cos, sin) inputs
+    rotated by the midpoint's advance. (A model error well above the rounding of the GP's
+    latent variance near its data, whose derivatives differ by rounding between the two.)"""
+    from pi_pilco.pi_likelihood import PiTransitionLikelihood
+
     est = _estimator_with_data(pendulum_gp)
+    _, transform = pendulum_gp
+    lik = PiTransitionLikelihood(
+        est.likelihood.posterior,
+        transform,
+        est._est_idx,
+        est._state_obs,
+        NOMINAL,
+        time_scaling=time_scaling,
+        angle_pairs=[(0, 1)] if angles else (),
+        dof=dof,
+    )
     x, delta = est._data()
     x, delta = x[None], delta[None]
     mask = torch.ones(1, x.shape[1], dtype=torch.float64)
     log_prior = est._log_prior[None]
     error = torch.log(torch.full_like(est._log_error, 1e-3))
     params = torch.cat([est._theta + 0.1, error])[None]
-    value, grad, curvature, _ = est.likelihood.score(params, x, delta, mask, log_prior)
+    variance = lik.gp_variance(params, x, log_prior) if frozen else None
+    value, grad, curvature, _ = lik.score(params, x, delta, mask, log_prior, variance)
     leaf = params.clone().requires_grad_(True)
-    res, var, log_jac, _ = est.likelihood.terms(leaf, x, delta, log_prior)
-    ref = est.likelihood.log_posterior(leaf, res, var, log_jac, mask, log_prior)
+    res, var, log_jac, _ = lik.terms(leaf, x, delta, log_prior, frozen=variance)
+    ref = lik.log_posterior(leaf, res, var, log_jac, mask, log_prior)
     ref.sum().backward()
     assert float(value) == pytest.approx(float(ref.detach()), rel=1e-12)
     torch.testing.assert_close(grad, leaf.grad, rtol=1e-9, atol=1e-9)
     torch.testing.assert_close(curvature, curvature.mT)
     assert bool((torch.linalg.eigvalsh(curvature) > 0).all())
+
+
+def test_midpoint_advances_the_inputs_along_the_prediction(pendulum_gp):
+    """At the training context r = 1 and the midpoint is the GP's own prediction; elsewhere
+    it is ``r·μ(x + ½(r-1)·μ(x))`` in Π units, evaluated here by hand."""
+    from pi_pilco.gp.posterior import predictive
+
+    est = _estimator_with_data(pendulum_gp, time_scaling="midpoint")
+    lik = est.likelihood
+    x, delta = est._data()
+    log_prior = est._log_prior[None]
+    error = torch.log(torch.full_like(est._log_error, 1e-3))[None]
+    for m, l in ((1.0, 1.0), (0.8, 0.5), (1.3, 1.6)):
+        log_context = torch.log(torch.tensor([m, l, 10.0], dtype=torch.float64))
+        theta = log_context[None, :2]
+        res, *_ = lik.terms(torch.cat([theta, error], 1), x[None], delta[None], log_prior)
+        k = torch.exp(log_context @ lik.input_exp.mT)
+        x_pi = x * k
+        r = float(np.sqrt(1.0 / l))  # the Π-step dt·√(g/l) against the nominal one
+        mean, _ = predictive(lik.posterior, x_pi, lik._centre)
+        advance = torch.cat([mean.mT, torch.zeros(x.shape[0], 1, dtype=x.dtype)], 1)  # held action
+        mid, _ = predictive(lik.posterior, x_pi + 0.5 * (r - 1.0) * advance, lik._centre)
+        expected = delta * k[:3] - r * mid.mT
+        torch.testing.assert_close(res[0], expected, rtol=1e-9, atol=1e-10)
 
 
 def test_fisher_steps_are_independent_across_a_batch(pendulum_gp):
@@ -313,12 +412,12 @@ def test_fisher_steps_never_return_a_worse_point(pendulum_gp):
 @pytest.mark.parametrize("keep", ["informative", "recent"])
 def test_the_window_keeps_the_informative_transitions(pendulum_gp, keep):
     """Random torques identify the torque scale; transitions at rest with no torque do not.
-    With a window of 10, keeping the informative transitions holds the estimate; keeping the
+    With a window of 20, keeping the informative transitions holds the estimate; keeping the
     recent ones leaves only rest, where the estimate drifts (truth m·g·l = 14 x 0.6)."""
     context = {"m": 1.4, "l": 0.6, "g": 10.0}
-    est = estimate_after(pendulum_gp, context, 60, window=10, keep=keep)
+    est = estimate_after(pendulum_gp, context, 60, window=20, keep=keep)
     rest = np.array([-1.0, 0.0, 0.0])  # hanging down, at rest
-    for _ in range(40):
+    for _ in range(60):
         est.update(rest, np.zeros(1), rest)
     error = abs(scales(est.context)[1] / scales(context)[1] - 1)
     if keep == "informative":
@@ -409,7 +508,9 @@ def test_an_unconverged_estimate_is_refitted_even_for_an_uninformative_transitio
 def test_information_bound_bounds_the_information(pendulum_gp):
     """The GP-mean bound the estimator uses to skip refits without variances is above each
     transition's information with its frozen variance, at contexts away from the truth, and
-    within a factor of a few of it (else it would decide nothing)."""
+    at the converged estimate (the only place it is used) within a factor of a few of it
+    (else it would decide nothing); away from it the Student-t weights of the misfit
+    increments make it loose."""
     est = estimate_after(pendulum_gp, {"m": 1.4, "l": 0.6, "g": 10.0}, 30, window=30)
     lik, batch = est.likelihood, est._batch
     x, delta, log_prior = batch.x[:, :30], batch.delta[:, :30], batch.log_prior
@@ -423,4 +524,5 @@ def test_information_bound_bounds_the_information(pendulum_gp):
         )[3]
         bound = lik.information_bound(params, x, delta, log_prior)
         assert bool((bound >= info).all())
-        assert float((bound / info).median()) < 5.0
+        if shift == 0.0:
+            assert float((bound / info).median()) < 5.0
