@@ -17,9 +17,12 @@ from benchmarks.study import refuse_other_config
 from benchmarks.train_checkpoint import CHECKPOINT
 
 __all__ = [
+    "ESTIMATOR_RECORDED",
     "ESTIMATOR_SETTINGS",
     "cell_context_estimator",
     "cell_env",
+    "check_estimator_settings",
+    "estimator_settings",
     "evaluate_cell",
     "load_cell_policy",
     "run_cell",
@@ -149,6 +152,51 @@ ESTIMATOR_SETTINGS: dict[str, dict[str, Any]] = {
 }
 
 
+#: the estimator settings an estimated evaluation records (and is checked against)
+ESTIMATOR_RECORDED = (
+    "window",
+    "iterations",
+    "keep",
+    "frozen_variance",
+    "skip_uninformative",
+    "time_scaling",
+    "dof",
+    "model_error",
+)
+
+
+def estimator_settings(system: str) -> dict[str, Any]:
+    """The settings :func:`cell_context_estimator` gives a cell of ``system``: the
+    estimator's defaults updated with :data:`ESTIMATOR_SETTINGS`."""
+    import inspect
+
+    from pi_pilco import GPContextEstimator
+
+    defaults = {
+        name: p.default
+        for name, p in inspect.signature(GPContextEstimator.__init__).parameters.items()
+        if name in ESTIMATOR_RECORDED
+    }
+    return {**defaults, **ESTIMATOR_SETTINGS[system]}
+
+
+def check_estimator_settings(cell: Cell, path: Path, record: dict[str, Any]) -> None:
+    """Refuse an estimated evaluation made with other estimator settings than today's.
+
+    :raises ConfigError: naming the settings that differ and how to redo the file.
+    """
+    now = estimator_settings(cell.system)
+    held = record.get("estimator", {})
+    differ = [k for k in ESTIMATOR_RECORDED if held.get(k, "(not recorded)") != now[k]]
+    if differ:
+        was = ", ".join(f"{k}={held.get(k, '(not recorded)')!r}" for k in differ)
+        asked = ", ".join(f"{k}={now[k]!r}" for k in differ)
+        raise ConfigError(
+            f"{path} was estimated with {was}, not today's {asked}; delete it to evaluate "
+            "again"
+        )
+
+
 def evaluate_cell(
     cell: Cell, folder: Path, study: dict[str, Any], context: str = "measured"
 ) -> dict[str, Any]:
@@ -189,6 +237,8 @@ def evaluate_cell(
                     f"{path} was evaluated with {held}, not the {asked} asked for; delete it "
                     "to evaluate again"
                 )
+            if context == "estimated":
+                check_estimator_settings(cell, path, record)
             done[grid_name] = record
             continue
         if policy is None:
@@ -227,13 +277,7 @@ def evaluate_cell(
                 "fixed_at_nominal": [n for n in res.context_names if n not in estimator.estimate],
                 **{
                     k: getattr(estimator, k)
-                    for k in (
-                        "window",
-                        "iterations",
-                        "keep",
-                        "frozen_variance",
-                        "skip_uninformative",
-                    )
+                    for k in ESTIMATOR_RECORDED
                 },
             }
             record["context_names"] = res.context_names

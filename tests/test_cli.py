@@ -523,6 +523,15 @@ def test_evaluate_with_an_estimated_context_keeps_the_estimates(tmp_path):
         sweep_module.evaluate_cell(
             natural, root / "cells" / natural.key, study_config(path), context="estimated"
         )
+    # the estimator's settings are recorded, and a file made with others is refused
+    assert record["estimator"]["time_scaling"] == "linear"  # the pendulum's study setting
+    assert (record["estimator"]["dof"], record["estimator"]["model_error"]) == (10.0, 100.0)
+    old = {**record, "estimator": {k: v for k, v in record["estimator"].items() if k != "dof"}}
+    (folder / "estimated_mass_length.json").write_text(json.dumps(old))
+    with pytest.raises(
+        ConfigError, match=r"estimated with dof='\(not recorded\)', not today's dof=10.0; delete"
+    ):
+        sweep_module.evaluate_cell(pi, folder, study_config(path), context="estimated")
 
 
 def test_reproduce_with_the_estimated_context_option(tmp_path):
