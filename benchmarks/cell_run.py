@@ -192,8 +192,7 @@ def check_estimator_settings(cell: Cell, path: Path, record: dict[str, Any]) -> 
         was = ", ".join(f"{k}={held.get(k, '(not recorded)')!r}" for k in differ)
         asked = ", ".join(f"{k}={now[k]!r}" for k in differ)
         raise ConfigError(
-            f"{path} was estimated with {was}, not today's {asked}; delete it to evaluate "
-            "again"
+            f"{path} was estimated with {was}, not today's {asked}; delete it to evaluate again"
         )
 
 
@@ -275,10 +274,7 @@ def evaluate_cell(
             record["estimator"] = {
                 "estimate": list(estimator.estimate),
                 "fixed_at_nominal": [n for n in res.context_names if n not in estimator.estimate],
-                **{
-                    k: getattr(estimator, k)
-                    for k in ESTIMATOR_RECORDED
-                },
+                **{k: getattr(estimator, k) for k in ESTIMATOR_RECORDED},
             }
             record["context_names"] = res.context_names
             record["estimates"] = {str(k): encode_array(v) for k, v in res.estimates.items()}
