@@ -99,6 +99,9 @@ def estimation_data(
                 "strict_measured": np.mean(acc["measured"], axis=0).tolist(),
                 "strict_estimated": np.mean(acc["estimated"], axis=0).tolist(),
                 "median_scale_error": np.mean(acc["errors"], axis=0).tolist(),
+                # the identifiability figure: the share of contexts whose median error of the
+                # Φ_Π scales after 20 steps is below 5 % (mean over the seeds)
+                "share_within_5pct": float(np.mean([np.mean(e < 0.05) for e in acc["errors"]])),
                 # the strict-success area: success integrated over the box (comparable across
                 # episode counts), and the share of contexts at >= 0.9
                 "mean_strict_measured": float(np.mean(acc["measured"])),
@@ -160,6 +163,9 @@ def estimation_rows(data: dict[str, Any]) -> list[dict[str, Any]]:
                     "seeds": len(e["seeds"]),
                     "measured": fmt(e["mean_strict_measured"]),
                     "estimated": f"{e['mean_strict_estimated']:.3f} ({100 * ratio:.0f} %)",
+                    f"scales within 5 % after {data['error_step']} steps": (
+                        f"{100 * e['share_within_5pct']:.0f} % of contexts"
+                    ),
                     "no-context baseline": (
                         f"{e['baseline']} {e['baseline_mean_strict']:.3f}"
                         if "baseline" in e

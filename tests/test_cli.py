@@ -515,6 +515,8 @@ def test_evaluate_with_an_estimated_context_keeps_the_estimates(tmp_path):
         np.mean([r["success_strict"] for r in natural_record["rows"]])
     )
     assert set(entry["solved_seeds"]) <= {0}
+    errors = np.median(scale_errors(json.loads((folder / "estimated_length.json").read_text())), 1)
+    assert entry["share_within_5pct"] == pytest.approx(np.mean(errors < 0.05))
     assert (root / "report" / "estimation_pendulum.png").exists()
     summary = (root / "report" / "summary.md").read_text()
     assert "## Π policies with the context estimated online" in summary
