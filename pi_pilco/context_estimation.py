@@ -4,13 +4,17 @@ The Π-dynamics learned at one context are context-free, so natural-unit transit
 unknown context ``c`` are explained best by the ``c`` whose Φ_Π(c) maps them onto the learned
 Π-dynamics. The estimate maximises, over the log of the estimated context variables,
 
-    Σ_i log N(k_z(c)⊙Δz_i; r(c)·μ(x_i(c)), r(c)²·v(x_i(c))) + W·Σ_a log k_z,a(c) + log prior(c)
+    Σ_i Σ_a log t_ν(k_z,a(c)·Δz_i,a - r(c)·μ_a(x̃_i(c)); r(c)²·v_a(x_i(c)) + s_a²)
+        + W·Σ_a log k_z,a(c) + log prior(c)
 
-for the ``W = window`` kept transitions: ``x_i(c) = [k_o(c)⊙s_i, k_u(c)⊙a_i]`` is the Π input
-of the GP, ``Δz_i`` the natural state increment, ``μ, v`` the GP's predictive mean and variance
-(noise included) and ``log k_z`` the log-Jacobian of Φ_Π on the increments — without it the
-likelihoods of different contexts are densities in different units and not comparable. The
-prior is log-normal around the prior context.
+for the ``W = window`` kept transitions and the GP's outputs ``a``: ``x_i(c) = [k_o(c)⊙s_i,
+k_u(c)⊙a_i]`` is the Π input of the GP, ``x̃_i(c)`` the input advanced along the prediction
+(see "The control step"), ``Δz_i`` the natural state increment, ``μ, v`` the GP's predictive
+mean and variance (noise included), ``s²`` the model-error variance (estimated with the
+context), ``t_ν`` a Student-t density (``dof``; a Gaussian with ``dof=None``) and ``log k_z``
+the log-Jacobian of Φ_Π on the increments — without it the likelihoods of different contexts
+are densities in different units and not comparable. The prior is log-normal around the prior
+context.
 
 Contexts with the same Φ_Π give the same natural dynamics and the same likelihood, so the data
 identify exactly the scales Φ_Π needs (the pendulum's time scale √(l/g) and torque scale m·g·l)

@@ -342,8 +342,9 @@ class PiTransitionLikelihood:
         """An upper bound ``(B, W)`` of each transition's Fisher information about the context
         (as :meth:`data_score` gives it with frozen variances) over every GP variance the GP
         can predict, from the GP mean alone: the residual's part is largest at the least
-        variance (floored latent plus noise), and the variance's part
-        ``2 (r²v / (r²v + s²))² (∂log r/∂θ)²`` is below ``2 (∂log r/∂θ)²`` per output."""
+        variance (floored latent plus noise) and the largest Student-t weight ``(ν + 1)/ν``,
+        and the variance's part ``2 (r²v / (r²v + s²))² (∂log r/∂θ)²`` is below
+        ``2 (∂log r/∂θ)²`` per output."""
         d = len(self._est_idx)
         least = self._latent_floor[:, 0] + self.posterior.noise_variance  # (E,)
         frozen = least.expand(x.shape[0], x.shape[1], -1)
