@@ -143,8 +143,8 @@ def _load_sb3_cell(cell: Cell, folder: Path, env: Any) -> Any:
 #: keyword arguments of :class:`pi_pilco.GPContextEstimator` per system. The pendulum advances
 #: by one explicit Euler step per control step, whose velocity increment is linear in the
 #: step: the linear time scaling; the cart-pole's MuJoCo physics takes ten substeps per
-#: transition, near a continuous flow: the midpoint (default). Its sparse GP's noise is about
-#: 1000 times larger relative to its signal than the pendulum's, so its model error starts
+#: transition, near a continuous flow: the midpoint (default). Its sparse GP's noise is 40 to
+#: 3000 times larger relative to its signal than the pendulum's (per output), so its model error starts
 #: (and its prior sits) at 10 times the noise instead of 100.
 ESTIMATOR_SETTINGS: dict[str, dict[str, Any]] = {
     "pendulum": {"window": 20, "iterations": 1, "time_scaling": "linear"},

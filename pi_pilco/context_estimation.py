@@ -109,7 +109,7 @@ class GPContextEstimator:
     :param model_error: centre of the prior of the model-error variance (and its first
         estimate), in multiples of the GP's noise variance. Early updates rest on few
         transitions, and a large error lets the log-Jacobian of Φ_Π pull the length scale
-        down; the study uses 10 on the cart-pole, whose sparse GP's noise is larger.
+        down; the study uses 10 on the cart-pole, whose sparse GP's noise is far larger.
     :param bounds: valid range ``(low, high)`` of each estimated variable; an estimate outside
         is clipped to it and flagged in :attr:`diagnostics` (default: a factor 10 around the
         prior).
