@@ -141,11 +141,12 @@ def _load_sb3_cell(cell: Cell, folder: Path, env: Any) -> Any:
 #: the online context estimator of ``pi-bench evaluate --context estimated`` (each file records
 #: these)
 #: keyword arguments of :class:`pi_pilco.GPContextEstimator` per system. The pendulum advances
-#: by one explicit Euler step per control step, whose velocity increment is linear in the
-#: step: the linear time scaling; the cart-pole's MuJoCo physics takes ten substeps per
-#: transition, near a continuous flow: the midpoint (default). Its sparse GP's noise is 40 to
-#: 3000 times larger relative to its signal than the pendulum's (per output), so its model error starts
-#: (and its prior sits) at 10 times the noise instead of 100.
+#: by one semi-implicit Euler step per control step, whose velocity increment is linear in
+#: the step (the angle's is not): the linear time scaling, which measured better there. The
+#: cart-pole's MuJoCo physics takes ten substeps per transition, near a continuous flow: the
+#: midpoint (default). Its sparse GP's noise is 40 to 3000 times larger relative to its signal
+#: than the pendulum's (per output), so its model error starts (and its prior sits) at 10
+#: times the noise instead of 100.
 ESTIMATOR_SETTINGS: dict[str, dict[str, Any]] = {
     "pendulum": {"window": 20, "iterations": 1, "time_scaling": "linear"},
     "cartpole": {"window": 20, "iterations": 1, "model_error": 10.0},

@@ -25,7 +25,9 @@ posterior over ``[log estimated context, log model-error variance]``, warm-start
 last estimate. The parameters act through scales that are linear in them in log space, so the
 Jacobians of the residuals and variances follow by the chain rule from the GP's closed-form
 Jacobians in its inputs (:func:`~pi_pilco.gp.posterior.predictive_with_input_gradients`);
-they give the exact gradient and the Gauss–Newton curvature ``Σ JᵀJ/v + ½ J_vᵀJ_v/v²``. With
+they give the exact gradient and the Gauss–Newton curvature ``Σ w·JᵀJ/v + ½ J_vᵀJ_v/v²``
+(``w`` the Student-t weight of each increment, 1 for the Gaussian: iteratively reweighted
+least squares). With
 a handful of parameters this converges in two or three steps where a first-order method needs
 dozens of evaluations; every step is checked against the best point and halved when it does
 not improve it (:class:`~pi_pilco.pi_likelihood.PiTransitionLikelihood`). The arithmetic is

@@ -84,6 +84,8 @@ class PiTransitionLikelihood:
             isinstance(dof, int | float) and not isinstance(dof, bool) and 0 < dof < math.inf
         ):
             raise ValueError(f"dof must be a positive number or None, got {dof!r}")
+        if not (isinstance(model_error, int | float) and 0 < model_error < math.inf):
+            raise ValueError(f"model_error must be a positive number, got {model_error!r}")
         self.dof = None if dof is None else float(dof)
         self.posterior = posterior
         self.time_scaling = time_scaling
@@ -128,6 +130,14 @@ class PiTransitionLikelihood:
         self._advance = torch.zeros(len(self._state_obs), dim, dtype=DTYPE)
         self._angles: list[tuple[int, int, int]] = []  # (state index, cos input, sin input)
         cosines = {c: (c, s) for c, s in angle_pairs}
+        for c, s in angle_pairs:
+            # the rotation of (cos, sin) is taken as constant in the context: true only for
+            # dimensionless inputs
+            if bool(self.input_exp[[c, s]].abs().sum() > 0):
+                raise ValueError(
+                    f"angle_pairs {(c, s)}: the inputs are not dimensionless (their Π "
+                    f"exponents are {self.input_exp[[c, s]].tolist()})"
+                )
         for j, obs in enumerate(self._state_obs):
             if obs in cosines:
                 self._angles.append((j, *cosines[obs]))
@@ -364,7 +374,7 @@ class PiTransitionLikelihood:
         log_prior: torch.Tensor,
         frozen: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Log posterior ``(B,)``, its exact gradient ``(B, P)``, the Gauss–Newton (Fisher)
+        """Log posterior ``(B,)``, its exact gradient ``(B, P)``, the (reweighted) Gauss–Newton
         curvature ``(B, P, P)`` (positive definite: the priors add their precisions) and each
         transition's information ``(B, W)``."""
         d = len(self._est_idx)

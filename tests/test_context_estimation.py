@@ -46,8 +46,8 @@ def scales(context: Mapping[str, float]) -> tuple[float, float]:
 
 def estimate_after(pendulum_gp, context, steps: int, **kwargs) -> GPContextEstimator:
     """The (m, l) estimator with g fixed after ``steps`` random-torque transitions; with the
-    linear time scaling: the pendulum advances by one explicit Euler step per control step,
-    whose velocity increment is exactly linear in the step."""
+    linear time scaling: the pendulum advances by one semi-implicit Euler step per control
+    step, whose velocity increment is exactly linear in the step."""
     gp, transform = pendulum_gp
     kwargs = {"window": 60, "time_scaling": "linear", **kwargs}
     est = GPContextEstimator(
@@ -239,6 +239,20 @@ def test_estimator_bad_input(pendulum_gp, kwargs, message):
     gp, transform = pendulum_gp
     with pytest.raises(ValueError, match=message):
         GPContextEstimator(gp, transform=transform, training_context=NOMINAL, **kwargs)
+
+
+def test_likelihood_refuses_a_dimensional_angle_and_a_bad_model_error(pendulum_gp):
+    """The midpoint's rotation of (cos, sin) inputs holds only for dimensionless inputs."""
+    from pi_pilco.pi_likelihood import PiTransitionLikelihood
+
+    est = _estimator_with_data(pendulum_gp)
+    _, transform = pendulum_gp
+    args = (est.likelihood.posterior, transform, est._est_idx, est._state_obs, NOMINAL)
+    with pytest.raises(ValueError, match=r"angle_pairs \(0, 2\): the inputs are not dimensionless"):
+        PiTransitionLikelihood(*args, angle_pairs=[(0, 2)])  # θ̇ scales with √(l/g)
+    with pytest.raises(ValueError, match=r"model_error must be a positive number, got 0\.0"):
+        PiTransitionLikelihood(*args, model_error=0.0)
+    PiTransitionLikelihood(*args, angle_pairs=[(0, 1)])  # (cos θ, sin θ): accepted
 
 
 def test_bare_gp_needs_transform_and_training_context(pendulum_gp):
