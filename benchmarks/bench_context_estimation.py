@@ -100,8 +100,11 @@ def main() -> None:
     model.training_context = model.training_context or {"m": 1.0, "l": 1.0, "g": 10.0}
     from benchmarks.cell_run import ESTIMATOR_SETTINGS
 
-    settings = {**ESTIMATOR_SETTINGS["pendulum"], "window": args.window}
-    settings["iterations"] = args.iterations
+    settings = {
+        **ESTIMATOR_SETTINGS["pendulum"],
+        "window": args.window,
+        "iterations": args.iterations,
+    }
     estimator = GPContextEstimator(model, estimate=("m", "l"), fixed={"g": 10.0}, **settings)
     multipliers = np.linspace(0.5, 1.5, args.grid)
     rows = []

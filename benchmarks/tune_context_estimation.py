@@ -40,23 +40,33 @@ def contexts_of(system: str, nominal: dict[str, float]) -> list[dict[str, float]
     ]
 
 
-def tune_cell(folder: Path, settings: dict[str, Any], episodes: int, seed: int) -> dict[str, Any]:
-    """One cell under one estimator setting (see the module docstring)."""
+def tune_cell(
+    folder: Path,
+    settings: dict[str, Any],
+    episodes: int,
+    seed: int,
+    measured_strict: dict[Path, list[float]],
+) -> dict[str, Any]:
+    """One cell under one estimator setting (see the module docstring); ``measured_strict``
+    caches each cell's strict success with the measured context, which no setting changes."""
     import gymnasium as gym
 
     import benchmarks.evaluation as evaluation
     from benchmarks.cell_run import ESTIMATOR_SETTINGS, cell_context_estimator, load_cell_policy
     from benchmarks.cells import Cell
     from benchmarks.estimation_report import scale_errors
+    from benchmarks.registry import SYSTEM_OF_ENV
 
     record = json.loads((folder / "train.json").read_text())
-    system = "cartpole" if "Cartpole" in record["env_id"] else "pendulum"
+    system = SYSTEM_OF_ENV[record["env_id"]]
     cell = Cell(system, "pilco", "pi", int(record["seed"]))
     policy, transform, interval = load_cell_policy(cell, folder)
     contexts = contexts_of(system, gym.make(cell.env_id).unwrapped.get_context())  # type: ignore[attr-defined]
     kwargs = {**ESTIMATOR_SETTINGS[system], **settings}
     common = dict(n_episodes=episodes, seed=seed, control_interval=interval, transform=transform)
-    measured = evaluation.evaluate(policy, cell.env_id, contexts, **common)
+    if folder not in measured_strict:
+        measured = evaluation.evaluate(policy, cell.env_id, contexts, **common)
+        measured_strict[folder] = np.round(measured.success_strict.mean(-1), 3).tolist()
     start = time.perf_counter()
     estimator = cell_context_estimator(cell, folder, interval, kwargs)
     res = evaluation.evaluate(policy, cell.env_id, contexts, context_estimator=estimator, **common)
@@ -74,7 +84,7 @@ def tune_cell(folder: Path, settings: dict[str, Any], episodes: int, seed: int) 
         "share_within_5pct": {step: float((e < 0.05).mean()) for step, e in errors.items()},
         "median_error_20": np.round(np.median(errors["20"], axis=1), 4).tolist(),
         "strict_estimated": np.round(res.success_strict.mean(-1), 3).tolist(),
-        "strict_measured": np.round(measured.success_strict.mean(-1), 3).tolist(),
+        "strict_measured": measured_strict[folder],
         "seconds": round(seconds, 1),
     }
 
@@ -92,10 +102,11 @@ def main() -> None:
 
     torch.set_num_threads(1)
     runs = []
+    measured_strict: dict[Path, list[float]] = {}
     for text in args.settings:
         settings = json.loads(text)
         for folder in args.cells:
-            run = tune_cell(Path(folder), settings, args.episodes, args.seed)
+            run = tune_cell(Path(folder), settings, args.episodes, args.seed, measured_strict)
             runs.append(run)
             share = run["share_within_5pct"]
             print(

@@ -68,9 +68,9 @@ from pi_mdp import PiTransform
 from pi_pilco.context_window import ContextBatch, enter, refit
 from pi_pilco.gp import GPDynamicsModel
 from pi_pilco.pi_likelihood import (
-    TIME_SCALINGS,
     PiTransitionLikelihood,
     TimeScaling,
+    check_likelihood_settings,
     predictive_posterior,
 )
 
@@ -223,27 +223,12 @@ class GPContextEstimator:
         self.window, self.transition_steps, self.iterations = window, steps, iterations
         self.max_step = float(max_step)
         self.prior_std = float(prior_std)
-        if time_scaling not in TIME_SCALINGS:
-            raise ValueError(
-                f"GPContextEstimator: time_scaling must be one of {TIME_SCALINGS}, got "
-                f"{time_scaling!r}"
-            )
+        try:
+            check_likelihood_settings(time_scaling, dof, model_error)
+        except ValueError as error:
+            raise ValueError(f"GPContextEstimator: {error}") from None
         self.time_scaling: TimeScaling = time_scaling
-        if dof is not None and not (
-            isinstance(dof, int | float) and not isinstance(dof, bool) and 0 < dof < math.inf
-        ):
-            raise ValueError(
-                f"GPContextEstimator: dof must be a positive number or None, got {dof!r}"
-            )
         self.dof = None if dof is None else float(dof)
-        if not (
-            isinstance(model_error, int | float)
-            and not isinstance(model_error, bool)
-            and 0 < model_error < math.inf
-        ):
-            raise ValueError(
-                f"GPContextEstimator: model_error must be a positive number, got {model_error!r}"
-            )
         self.model_error = float(model_error)
         if keep not in ("informative", "recent"):
             raise ValueError(

@@ -25,13 +25,36 @@ from pi_pilco.gp.posterior import (
     se_kernel,
 )
 
-__all__ = ["TIME_SCALINGS", "PiTransitionLikelihood", "predictive_posterior"]
+__all__ = [
+    "TIME_SCALINGS",
+    "PiTransitionLikelihood",
+    "check_likelihood_settings",
+    "predictive_posterior",
+]
 
 DTYPE = torch.float64
 _LOG_2PI = math.log(2 * math.pi)
 #: how the predicted Π increment is carried to the candidate context's Π-step
 TIME_SCALINGS = ("midpoint", "linear", "none")
 TimeScaling = Literal["midpoint", "linear", "none"]
+
+
+def _positive_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and 0 < value < math.inf
+
+
+def check_likelihood_settings(time_scaling: Any, dof: Any, model_error: Any) -> None:
+    """Refuse a time scaling, Student-t ``dof`` or ``model_error`` multiple the likelihood
+    cannot use (see :class:`PiTransitionLikelihood`).
+
+    :raises ValueError: naming the setting and the value.
+    """
+    if time_scaling not in TIME_SCALINGS:
+        raise ValueError(f"time_scaling must be one of {TIME_SCALINGS}, got {time_scaling!r}")
+    if dof is not None and not _positive_number(dof):
+        raise ValueError(f"dof must be a positive number or None, got {dof!r}")
+    if not _positive_number(model_error):
+        raise ValueError(f"model_error must be a positive number, got {model_error!r}")
 
 
 class PiTransitionLikelihood:
@@ -78,14 +101,7 @@ class PiTransitionLikelihood:
         prior_std: float = 1.0,
         max_step: float = 0.5,
     ) -> None:
-        if time_scaling not in TIME_SCALINGS:
-            raise ValueError(f"time_scaling must be one of {TIME_SCALINGS}, got {time_scaling!r}")
-        if dof is not None and not (
-            isinstance(dof, int | float) and not isinstance(dof, bool) and 0 < dof < math.inf
-        ):
-            raise ValueError(f"dof must be a positive number or None, got {dof!r}")
-        if not (isinstance(model_error, int | float) and 0 < model_error < math.inf):
-            raise ValueError(f"model_error must be a positive number, got {model_error!r}")
+        check_likelihood_settings(time_scaling, dof, model_error)
         self.dof = None if dof is None else float(dof)
         self.posterior = posterior
         self.time_scaling = time_scaling
@@ -129,7 +145,7 @@ class PiTransitionLikelihood:
         dim = self.input_exp.shape[0]
         self._advance = torch.zeros(len(self._state_obs), dim, dtype=DTYPE)
         self._angles: list[tuple[int, int, int]] = []  # (state index, cos input, sin input)
-        cosines = {c: (c, s) for c, s in angle_pairs}
+        sines = dict(angle_pairs)  # cos input -> sin input
         for c, s in angle_pairs:
             # the rotation of (cos, sin) is taken as constant in the context: true only for
             # dimensionless inputs
@@ -139,8 +155,8 @@ class PiTransitionLikelihood:
                     f"exponents are {self.input_exp[[c, s]].tolist()})"
                 )
         for j, obs in enumerate(self._state_obs):
-            if obs in cosines:
-                self._angles.append((j, *cosines[obs]))
+            if obs in sines:
+                self._angles.append((j, obs, sines[obs]))
             else:
                 self._advance[j, obs] = 1.0
 
