@@ -188,7 +188,8 @@ def estimation_rows(data: dict[str, Any]) -> list[dict[str, Any]]:
 def estimation_figure(data: dict[str, Any]) -> Any:
     """The (mass, length) grid: one row per algorithm with strict success measured, estimated
     and the scale-error map; the 1-D sweeps: strict success measured (solid) and estimated
-    (dashed) along the swept multiplier. None when there is nothing to draw."""
+    (dashed) along the swept multiplier, and the scale error along each sweep. None when
+    there is nothing to draw."""
     import matplotlib.pyplot as plt
 
     from benchmarks.plots import _label
@@ -248,8 +249,23 @@ def estimation_figure(data: dict[str, Any]) -> Any:
             ax.set_ylim(-0.02, 1.02)
             ax.set_title(f"{name} sweep ({g['n_episodes']} episodes per context)", fontsize=9)
             ax.legend(fontsize=7)
-        for j in range(len(sweeps), 3):
-            axes[row][j].axis("off")
+        # the identifiability figure of the sweeps: how far the Φ_Π scales are off after the
+        # error step, per swept multiplier (log scale: the errors span 0.1 % to tens of %)
+        ax = axes[row][2]
+        styles = {"length": "-o", "mass": ":s"}
+        for name in sweeps:
+            g = grids[name]
+            x = np.asarray(g[f"{name}_multipliers"])
+            for k, (algo, entry) in enumerate(g["groups"].items()):
+                error = np.maximum(np.asarray(entry["median_scale_error"]), 1e-4)
+                ax.plot(x, error, styles[name], color=f"C{k}", ms=3,
+                        label=f"{_label(algo, 'pi')}, {name} sweep")  # fmt: skip
+        ax.axhline(0.05, color="grey", lw=0.8, ls="--")
+        ax.set_yscale("log")
+        ax.set_xlabel("swept multiplier")
+        ax.set_ylabel("median relative error")
+        ax.set_title(f"Φ_Π scale error after {data['error_step']} steps (--: 5 %)", fontsize=9)
+        ax.legend(fontsize=7)
     fig.suptitle(
         f"{data['system']}: the context measured vs estimated online from the nominal prior"
         + (" (+ = training context)" if two_d else ""),
