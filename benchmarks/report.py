@@ -310,6 +310,22 @@ def write_report(root: Path, command: str, figures: bool = True) -> Path:
     return report / "summary.md"
 
 
+def unfinished_cells(root: Path) -> tuple[int, list[str]]:
+    """The cells of the study in ``root`` (its ``study.json``) and the keys of those not yet
+    trained and evaluated on every grid; ``(0, [])`` for a folder without a study config.
+
+    :param root: the study folder.
+    """
+    from benchmarks.cells import cell_done, cells_of
+
+    path = root / "study.json"
+    if not path.is_file():
+        return 0, []
+    study = json.loads(path.read_text())
+    cells = cells_of(study)
+    return len(cells), [c.key for c in cells if not cell_done(c, study, root)]
+
+
 def _write_report(root: Path, report: Path, command: str, figures: bool) -> Path:
     skipped: list[str] = []
     groups = load_cells(root, skipped, check_models=figures)
@@ -364,6 +380,18 @@ def _write_report(root: Path, report: Path, command: str, figures: bool) -> Path
         "upright and, on the cart-pole, the cart within 0.5 m of the centre); files without "
         "final states count success as they were evaluated.",
         "",
+    ]
+    n_cells, unfinished = unfinished_cells(root)
+    if unfinished:
+        # a partial study's tables look like a whole one's: say which cells they lack
+        shown = ", ".join(f"`{key}`" for key in unfinished[:20])
+        text += [
+            f"**Incomplete:** {len(unfinished)} of the study's {n_cells} cells (`study.json`) "
+            f"are not finished (the tables below hold what they have done so far): {shown}"
+            + (f" and {len(unfinished) - 20} more." if len(unfinished) > 20 else "."),
+            "",
+        ]
+    text += [
         "## Headline (11 × 11 grid of pole mass × length multipliers in [0.5, 1.5])",
         "",
         "S(0.9): fraction of the grid where the mean return is at least 0.9 of the return at "

@@ -79,6 +79,7 @@ def test_reproduce_end_to_end(tmp_path, capsys):
         assert (report / name).exists(), name
     summary = (report / "summary.md").read_text()
     assert "| pendulum | pilco | pi |" in summary and "| pendulum | pilco | natural |" in summary
+    assert "Incomplete" not in summary
     assert list((report / "tb").iterdir())
     cell = out / "cells" / "pendulum-pilco-pi-seed0"
     for name in (
@@ -102,6 +103,14 @@ def test_reproduce_end_to_end(tmp_path, capsys):
     assert (report / "equivariance_pendulum.json").exists()  # rewritten data is no stale file
     # a new report replaces the TensorBoard images of the last one (two runs, one event file)
     assert len(list((report / "tb").glob("events.out.tfevents.*"))) == 1
+    # a cell without one of its evaluations is named as unfinished
+    (cell / "eval_mass.json").unlink()
+    main(["report", str(out), "--no-figures"])
+    summary = (report / "summary.md").read_text()
+    assert (
+        "**Incomplete:** 1 of the study's 2 cells (`study.json`) are not finished (the tables "
+        "below hold what they have done so far): `pendulum-pilco-pi-seed0`." in summary
+    )
 
 
 def test_resume_does_no_finished_cell_twice(tmp_path, monkeypatch):
