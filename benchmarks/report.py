@@ -312,16 +312,21 @@ def write_report(root: Path, command: str, figures: bool = True) -> Path:
 
 def unfinished_cells(root: Path) -> tuple[int, list[str]]:
     """The cells of the study in ``root`` (its ``study.json``) and the keys of those not yet
-    trained and evaluated on every grid; ``(0, [])`` for a folder without a study config.
+    trained and evaluated on every grid; ``(0, [])`` for a folder without a study config of
+    its own (none, or one merged from several runs, whose seeds × variants were never all
+    meant to run).
 
     :param root: the study folder.
     """
     from benchmarks.cells import cell_done, cells_of
 
     path = root / "study.json"
-    if not path.is_file():
+    try:
+        study = json.loads(path.read_text())
+    except (OSError, ValueError):
         return 0, []
-    study = json.loads(path.read_text())
+    if not isinstance(study, dict) or "pairs" in study:
+        return 0, []
     cells = cells_of(study)
     return len(cells), [c.key for c in cells if not cell_done(c, study, root)]
 

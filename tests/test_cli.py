@@ -829,3 +829,26 @@ def test_the_cli_offers_every_grid():
     for command in ("train", "evaluate"):
         grids = next(a for a in sub.choices[command]._actions if a.dest == "grids")
         assert list(grids.choices) == list(GRIDS)
+
+
+def test_the_incomplete_line_needs_a_study_config_of_its_own(tmp_path):
+    """Folders of separate train runs (a merged study.json) and folders without a readable
+    study.json have no list of unfinished cells; a study config run as one has."""
+    from benchmarks.report import unfinished_cells
+
+    assert unfinished_cells(tmp_path) == (0, [])
+    (tmp_path / "study.json").write_text("{not json")
+    assert unfinished_cells(tmp_path) == (0, [])
+    study = study_config(tiny_study(tmp_path, seeds=(0, 1)))
+    (tmp_path / "study.json").write_text(json.dumps(study))
+    assert unfinished_cells(tmp_path) == (
+        4,
+        [
+            "pendulum-pilco-natural-seed0",
+            "pendulum-pilco-pi-seed0",
+            "pendulum-pilco-natural-seed1",
+            "pendulum-pilco-pi-seed1",
+        ],
+    )
+    (tmp_path / "study.json").write_text(json.dumps({**study, "pairs": [["pilco", "pendulum"]]}))
+    assert unfinished_cells(tmp_path) == (0, [])
