@@ -4,7 +4,9 @@ With the first ``n`` transitions of a finished study cell, fit the GP and run th
 optimisation from ``starts`` fresh random policies; print each one's predicted return (over
 the model horizon) and its strict success and mean return on 20 real 10 s episodes at the
 nominal context (``--out DIR`` also writes them to
-``DIR/restarts_<cell>_n<n>.json``). Run from the repository root::
+``DIR/restarts_<cell>_n<n>.json``). With ``--perturb SIGMA`` the starts are the cell's own
+policy with Gaussian noise of SIGMA times each parameter tensor's spread added (0: the
+policy itself, warm-started as in training). Run from the repository root::
 
     python benchmarks/experiments/restarts_at_fixed_data.py cartpole-pilco-natural-seed3 200 4
 """
@@ -38,6 +40,12 @@ def main() -> None:
         "--study", type=Path, default=STUDY, help="study folder (default: the committed study)"
     )
     parser.add_argument("--out", type=Path, help="also write the results as JSON into this folder")
+    parser.add_argument(
+        "--perturb",
+        type=float,
+        help="start from the cell's policy perturbed by this many times each parameter "
+        "tensor's standard deviation (0: the policy itself) instead of fresh policies",
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     env, transform = cell_env(Cell.from_key(args.cell))
@@ -47,9 +55,18 @@ def main() -> None:
     model.inputs, model.targets = model.inputs[: args.n], model.targets[: args.n]
     model.dynamics.fit(model.inputs, model.targets, iterations=model.gp_iterations)
     nominal = cast(Any, env.unwrapped).get_context()
+    own = [p.detach().clone() for p in model.policy.parameters()]
+    noise = torch.Generator().manual_seed(0)
     rows = []
     for start in range(args.starts):
-        model._initialise_policy()
+        if args.perturb is None:
+            model._initialise_policy()
+        else:
+            with torch.no_grad():
+                for param, value in zip(model.policy.parameters(), own, strict=True):
+                    spread = value.std() if value.numel() > 1 else value.abs()
+                    draw = torch.randn(value.shape, generator=noise, dtype=value.dtype)
+                    param.copy_(value + args.perturb * spread * draw)
         result = model._lbfgs_policy()
         row = pilco_success_at(model, ENV_ID, nominal, 20, 12345, 200, transform)
         predicted = model.horizon - result["best_loss"]
@@ -69,15 +86,17 @@ def main() -> None:
             }
         )
     if args.out is not None:
+        suffix = "" if args.perturb is None else f"_perturb{args.perturb:g}"
         args.out.mkdir(parents=True, exist_ok=True)
         write_json_atomic(
-            args.out / f"restarts_{args.cell}_n{args.n}.json",
+            args.out / f"restarts_{args.cell}_n{args.n}{suffix}.json",
             {
                 "command": command_line(),
                 "machine": machine(),
                 "cell": args.cell,
                 "n": args.n,
                 "iterations": args.iterations,
+                "perturb": args.perturb,
                 "rows": rows,
             },
         )
