@@ -56,10 +56,10 @@ def main() -> None:
     for policy_of in [args.cell, *args.others]:
         source = PiPILCO.load(args.study / "cells" / policy_of / "model.zip", env=env)
         with torch.no_grad():
-            for param, value in zip(
+            for param, weights in zip(
                 model.policy.parameters(), source.policy.parameters(), strict=True
             ):
-                param.copy_(value)
+                param.copy_(weights)
         value, cost = predicted(model)
         print(f"{policy_of}: predicted return {value:.2f}, cost every 6 steps "
               f"{[round(c, 2) for c in cost[::6]]}", flush=True)  # fmt: skip
