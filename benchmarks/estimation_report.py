@@ -232,6 +232,11 @@ def estimation_figure(data: dict[str, Any]) -> Any:
                 fig.colorbar(image, ax=ax, shrink=0.8, label=bar)
             row += 1
     if sweeps:
+        # the last panel is the identifiability figure of the sweeps: how far the Φ_Π scales
+        # are off after the error step, per swept multiplier (log scale: the errors span 0.1 %
+        # to tens of %)
+        errors = axes[row][2]
+        styles = {"length": "-o", "mass": ":s"}
         for j, name in enumerate(sweeps):
             ax = axes[row][j]
             g = grids[name]
@@ -244,28 +249,20 @@ def estimation_figure(data: dict[str, Any]) -> Any:
                         label=f"{label}, measured")  # fmt: skip
                 ax.plot(x, entry["strict_estimated"], "--s", color=colour, ms=3,
                         label=f"{label}, estimated")  # fmt: skip
+                error = np.maximum(np.asarray(entry["median_scale_error"]), 1e-4)
+                errors.plot(x, error, styles[name], color=colour, ms=3,
+                            label=f"{_label(algo, 'pi')}, {name} sweep")  # fmt: skip
             ax.set_xlabel(f"pole {name} multiplier")
             ax.set_ylabel("strict success")
             ax.set_ylim(-0.02, 1.02)
             ax.set_title(f"{name} sweep ({g['n_episodes']} episodes per context)", fontsize=9)
             ax.legend(fontsize=7)
-        # the identifiability figure of the sweeps: how far the Φ_Π scales are off after the
-        # error step, per swept multiplier (log scale: the errors span 0.1 % to tens of %)
-        ax = axes[row][2]
-        styles = {"length": "-o", "mass": ":s"}
-        for name in sweeps:
-            g = grids[name]
-            x = np.asarray(g[f"{name}_multipliers"])
-            for k, (algo, entry) in enumerate(g["groups"].items()):
-                error = np.maximum(np.asarray(entry["median_scale_error"]), 1e-4)
-                ax.plot(x, error, styles[name], color=f"C{k}", ms=3,
-                        label=f"{_label(algo, 'pi')}, {name} sweep")  # fmt: skip
-        ax.axhline(0.05, color="grey", lw=0.8, ls="--")
-        ax.set_yscale("log")
-        ax.set_xlabel("swept multiplier")
-        ax.set_ylabel("median relative error")
-        ax.set_title(f"Φ_Π scale error after {data['error_step']} steps (--: 5 %)", fontsize=9)
-        ax.legend(fontsize=7)
+        errors.axhline(0.05, color="grey", lw=0.8, ls="--")
+        errors.set_yscale("log")
+        errors.set_xlabel("swept multiplier")
+        errors.set_ylabel("median relative error")
+        errors.set_title(f"Φ_Π scale error after {data['error_step']} steps (--: 5 %)", fontsize=9)
+        errors.legend(fontsize=7)
     fig.suptitle(
         f"{data['system']}: the context measured vs estimated online from the nominal prior"
         + (" (+ = training context)" if two_d else ""),
