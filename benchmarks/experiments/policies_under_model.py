@@ -44,13 +44,11 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     env, _ = cell_env(Cell.from_key(args.cell))
-    model = PiPILCO.load(args.study / "cells" / args.cell / "model.zip", env=env)
+    # dense: no more than n points are ever above a threshold of n
+    size = {"sparse_threshold": args.n} if args.inducing == 0 else {"num_inducing": args.inducing}
+    model = PiPILCO.load(args.study / "cells" / args.cell / "model.zip", env=env, **size)
     model.set_logger(configure(None, ["stdout"]))
     model.inputs, model.targets = model.inputs[: args.n], model.targets[: args.n]
-    if args.inducing == 0:
-        model.dynamics.sparse_threshold = len(model.inputs)  # dense at these n points
-    else:
-        model.dynamics.num_inducing = args.inducing
     model.dynamics.fit(model.inputs, model.targets, iterations=model.gp_iterations)
     rows: list[dict[str, Any]] = []
     for policy_of in [args.cell, *args.others]:
