@@ -136,7 +136,9 @@ def algo_config(algo: str, system: str, override: dict[str, Any] | None = None) 
 
 #: the keys of a PILCO config's "model" section besides the settings (the sweep sets the
 #: seed, the log folder and the device itself)
-PILCO_MODEL_EXTRA = frozenset({"policy_kwargs", "verbose"})
+PILCO_MODEL_EXTRA = frozenset({"policy", "policy_kwargs", "verbose"})
+#: the policy classes a PILCO config's ``model.policy`` may name (default ``RBFPolicy``)
+PILCO_POLICIES = ("RBFPolicy", "LinearPolicy", "RBFLinearPolicy")
 #: model keys whose values can only be checked against an env (its observation size)
 _PILCO_ENV_KEYS = frozenset({"policy_kwargs", "cost_target", "cost_weight", "angle_observations"})
 
@@ -251,7 +253,8 @@ def check_pilco_values(cfg: dict[str, Any], name: str) -> None:
 
     The settings are validated by :class:`~pi_pilco.PILCOSettings` alone; the PiPILCO is built
     on the config's env only when a value depends on the env (``policy_kwargs``, the cost, the
-    angle pairs: they are checked against the observation size).
+    angle pairs: they are checked against the observation size) or the policy is not the
+    default ``RBFPolicy``.
 
     :raises ConfigError: naming the section and the error.
     """
@@ -278,15 +281,21 @@ def check_pilco_values(cfg: dict[str, Any], name: str) -> None:
     verbose = model.get("verbose", 0)
     if not isinstance(verbose, int) or isinstance(verbose, bool) or verbose < 0:
         raise ConfigError(f"{name}: model: verbose must be an integer >= 0, got {verbose!r}")
+    model = dict(model)
+    policy = model.pop("policy", "RBFPolicy")
+    if policy not in PILCO_POLICIES:
+        raise ConfigError(
+            f"{name}: model.policy must be one of {sorted(PILCO_POLICIES)}, got {policy!r}"
+        )
     try:
         PILCOSettings.from_dict(model)
-        if _PILCO_ENV_KEYS & set(model):
+        if _PILCO_ENV_KEYS & set(model) or policy != "RBFPolicy":
             import gymnasium as gym
 
             import pi_mdp  # noqa: F401  (registers the envs)
             from pi_pilco import PiPILCO
 
-            PiPILCO("RBFPolicy", gym.make(cfg["env"]), **model)
+            PiPILCO(policy, gym.make(cfg["env"]), **model)
     except (TypeError, ValueError) as err:
         raise ConfigError(f"{name}: model: {err}") from err
 

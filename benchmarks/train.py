@@ -90,12 +90,13 @@ def train_pilco(
     identity = run_identity(env_id, variant, seed, cfg, context)
     resumed = load_checkpoint(folder, identity, env, tensorboard_log=tb)
     if resumed is None:
+        settings = dict(cfg["model"])
         model = PiPILCO(
-            "RBFPolicy",
+            settings.pop("policy", "RBFPolicy"),
             env,
             seed=seed,
             tensorboard_log=tb,
-            **{**cfg["model"], "parallel_restarts": parallel_restarts},
+            **{**settings, "parallel_restarts": parallel_restarts},
         )
         episodes: list[dict[str, Any]] = []
         train_seconds = test_seconds = 0.0

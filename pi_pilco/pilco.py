@@ -36,7 +36,7 @@ from pi_pilco.gp import GPDynamicsModel
 from pi_pilco.moments import gp_moment_match, rollout
 from pi_pilco.optimisation import max_evaluations, minimise_lbfgs, minimise_with_restarts
 from pi_pilco.particles import ParticleNoise, particle_rollout
-from pi_pilco.policies import LinearPolicy, PILCOPolicy, RBFPolicy, make_policy
+from pi_pilco.policies import LinearPolicy, PILCOPolicy, RBFLinearPolicy, RBFPolicy, make_policy
 from pi_pilco.progress import Progress, progress_bars
 from pi_pilco.rollouts import Actor, random_actor, run_episode, sample_resets
 from pi_pilco.settings import PILCOSettings, SettingsAttributes
@@ -61,7 +61,8 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
     :class:`~pi_pilco.PILCOSettings`, where each is documented; the model keeps them as
     :attr:`settings` and reads and writes each as an attribute (``model.horizon``).
 
-    :param policy: ``"RBFPolicy"``, ``"LinearPolicy"`` or a :class:`PILCOPolicy` subclass.
+    :param policy: ``"RBFPolicy"``, ``"LinearPolicy"``, ``"RBFLinearPolicy"`` or a
+        :class:`PILCOPolicy` subclass.
     :param env: the env (natural, or wrapped in :class:`~pi_mdp.PiMDPWrapper` for Π-PILCO), its
         id, or a VecEnv holding one env.
     :param policy_kwargs: keyword arguments of the policy (e.g. ``n_basis``).
@@ -76,6 +77,7 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
         "RBFPolicy": RBFPolicy,
         "LinearPolicy": LinearPolicy,
+        "RBFLinearPolicy": RBFLinearPolicy,
     }
     policy: PILCOPolicy
 

@@ -1,6 +1,7 @@
 """PILCO policies: deterministic state feedback ``u = mid + half * sin(ũ(x))``.
 
-``ũ`` is an RBF network (a deterministic GP, PILCO's ``conGaussd``) or a linear map; the sine
+``ũ`` is an RBF network (a deterministic GP, PILCO's ``conGaussd``), a linear map, or their
+sum (an RBF network with a global linear feedback); the sine
 squashing keeps actions inside the action box and has exact Gaussian moments (``gSin``).
 Policies work in whatever units the env's observations are in: Π units on a
 :class:`~pi_mdp.PiMDPWrapper`, natural units otherwise.
@@ -20,7 +21,7 @@ from torch import nn
 from pi_pilco.moments.gp0 import GPMomentParams, gp_moment_match
 from pi_pilco.moments.policy import squashed_moments
 
-__all__ = ["LinearPolicy", "PILCOPolicy", "RBFPolicy", "make_policy"]
+__all__ = ["LinearPolicy", "PILCOPolicy", "RBFLinearPolicy", "RBFPolicy", "make_policy"]
 
 DTYPE = torch.float64
 
@@ -175,6 +176,51 @@ class LinearPolicy(PILCOPolicy):
             )
             self.A.copy_(gains / std)
             self.b.copy_(-(self.A @ mean))
+
+
+class RBFLinearPolicy(RBFPolicy):
+    """An RBF network plus a linear feedback, ``ũ(x) = Σ_i w_i φ_i(x) + A x + b``.
+
+    The RBF part shapes the swing-up; the linear part is a gain that holds everywhere, as a
+    stabilising feedback about the target must, where basis functions only act near their
+    centres. Its moments are exact sums: with ``C = S⁻¹Cov[x, ũ_RBF]``,
+    ``V = V_RBF + A S Aᵀ + Cᵀ S Aᵀ + A S C`` and ``S⁻¹Cov[x, ũ] = C + Aᵀ``.
+
+    :param observation_space: a 1-D Box.
+    :param action_space: a bounded 1-D Box.
+    :param n_basis: number of basis functions.
+    :param min_lengthscale: floor on the initial lengthscales (see :class:`RBFPolicy`).
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Box,
+        action_space: spaces.Box,
+        n_basis: int = 30,
+        min_lengthscale: float = 0.0,
+    ) -> None:
+        super().__init__(observation_space, action_space, n_basis, min_lengthscale)
+        self.A = nn.Parameter(torch.zeros(self.action_dim, self.obs_dim, dtype=DTYPE))
+        self.b = nn.Parameter(torch.zeros(self.action_dim, dtype=DTYPE))
+
+    def pre_squash(self, obs: torch.Tensor) -> torch.Tensor:
+        return super().pre_squash(obs) + obs @ self.A.T + self.b
+
+    def pre_squash_moments(
+        self, m: torch.Tensor, S: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        M, V, C = super().pre_squash_moments(m, S)
+        cross = C.T @ S @ self.A.T  # Cov[ũ_RBF, A x]
+        V = V + self.A @ S @ self.A.T + cross + cross.T
+        return M + self.A @ m + self.b, V, C + self.A.T
+
+    def initialise(self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator) -> None:
+        """The RBF part as :meth:`RBFPolicy.initialise`, and no linear feedback (A = 0, b = 0):
+        the optimiser grows the gain where the predicted return asks for it."""
+        super().initialise(mean, std, generator)
+        with torch.no_grad():
+            self.A.zero_()
+            self.b.zero_()
 
 
 def make_policy(

@@ -40,7 +40,7 @@ def small_model(env, seed=0, policy="RBFPolicy", **kwargs):
 
 
 @pytest.mark.parametrize("pi", [True, False])
-@pytest.mark.parametrize("policy", ["RBFPolicy", "LinearPolicy"])
+@pytest.mark.parametrize("policy", ["RBFPolicy", "LinearPolicy", "RBFLinearPolicy"])
 def test_run(pi, policy):
     model = small_model(pendulum(pi), policy=policy)
     assert model.learn(STEPS) is model

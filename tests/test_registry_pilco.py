@@ -1,5 +1,5 @@
 """benchmarks.registry's checks of PILCO configs: the keys are PILCOSettings' fields (plus
-policy_kwargs and verbose), the values are validated by the dataclass, without an env unless
+policy, policy_kwargs and verbose), the values are validated by the dataclass, without an env unless
 a value depends on it."""
 
 import dataclasses
@@ -15,6 +15,7 @@ from pi_pilco import PILCOSettings
 def test_the_valid_model_keys_are_the_settings_plus_policy_kwargs_and_verbose():
     keys = registry._pilco_model_keys()
     assert keys == {f.name for f in dataclasses.fields(PILCOSettings)} | {
+        "policy",
         "policy_kwargs",
         "verbose",
     }
@@ -50,4 +51,12 @@ def test_values_that_depend_on_the_env_are_checked_on_it():
     cfg = algo_config("pilco", "pendulum")
     bad = {**cfg, "model": {**cfg["model"], "angle_observations": [[0, 7]]}}
     with pytest.raises(ConfigError, match="here: model: "):
+        check_pilco_values(bad, "here")
+
+
+def test_the_policy_class_is_named_in_the_config_and_checked():
+    cfg = algo_config("pilco", "pendulum", {"model": {"policy": "RBFLinearPolicy"}})
+    check_pilco_values(cfg, "here")  # valid, and built on the env
+    bad = {**cfg, "model": {**cfg["model"], "policy": "MlpPolicy"}}
+    with pytest.raises(ConfigError, match=r"here: model.policy must be one of .*'MlpPolicy'"):
         check_pilco_values(bad, "here")

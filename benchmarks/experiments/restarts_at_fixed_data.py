@@ -6,7 +6,10 @@ the model horizon) and its strict success and mean return on 20 real 10 s episod
 nominal context (``--out DIR`` also writes them to
 ``DIR/restarts_<cell>_n<n>.json``). With ``--perturb SIGMA`` the starts are the cell's own
 policy with Gaussian noise of SIGMA times each parameter tensor's spread added (0: the
-policy itself, warm-started as in training). Run from the repository root::
+policy itself, warm-started as in training). ``--set KEY=VALUE`` (repeatable) changes a
+setting of the loaded model for the optimisation, e.g. ``--set horizon=80`` or
+``--set cost_exploration=-0.2``: does another objective leave a stalled policy? Run from the
+repository root::
 
     python benchmarks/experiments/restarts_at_fixed_data.py cartpole-pilco-natural-seed3 200 4
 """
@@ -18,6 +21,7 @@ from pathlib import Path
 from typing import Any, cast
 
 import torch
+import yaml
 from stable_baselines3.common.logger import configure
 
 from benchmarks._io import command_line, machine, write_json_atomic
@@ -46,11 +50,24 @@ def main() -> None:
         help="start from the cell's policy perturbed by this many times each parameter "
         "tensor's standard deviation (0: the policy itself) instead of fresh policies",
     )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a setting of the loaded model to change for the optimisation (repeatable)",
+    )
     args = parser.parse_args()
+    overrides = {}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            parser.error(f"--set takes KEY=VALUE, got {item!r}")
+        overrides[key] = yaml.safe_load(value)
     torch.set_num_threads(1)
     env, transform = cell_env(Cell.from_key(args.cell))
     path = args.study / "cells" / args.cell / "model.zip"
-    model = PiPILCO.load(path, env=env, policy_iterations=args.iterations)
+    model = PiPILCO.load(path, env=env, policy_iterations=args.iterations, **overrides)
     model.set_logger(configure(None, ["stdout"]))
     model.inputs, model.targets = model.inputs[: args.n], model.targets[: args.n]
     model.dynamics.fit(model.inputs, model.targets, iterations=model.gp_iterations)
@@ -87,6 +104,7 @@ def main() -> None:
         )
     if args.out is not None:
         suffix = "" if args.perturb is None else f"_perturb{args.perturb:g}"
+        suffix += "".join(f"_{key}{value}" for key, value in overrides.items())
         args.out.mkdir(parents=True, exist_ok=True)
         write_json_atomic(
             args.out / f"restarts_{args.cell}_n{args.n}{suffix}.json",
@@ -97,6 +115,7 @@ def main() -> None:
                 "n": args.n,
                 "iterations": args.iterations,
                 "perturb": args.perturb,
+                "overrides": overrides,
                 "rows": rows,
             },
         )
