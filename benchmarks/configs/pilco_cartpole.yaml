@@ -5,9 +5,9 @@
 # model state and augmented with (sin θ, cos θ) by exact trigonometric moment matching (MATLAB
 # PILCO's gTrig) instead of modelling the (cos θ, sin θ) observations. As on the pendulum,
 # three fresh policies per episode are screened for 20 L-BFGS iterations; the GP turns sparse
-# (100 inducing points) past 100 points, which keeps late episodes' optimisation affordable.
-# This setting solved the training context on 7 of 7 tuning runs (seeds 100–103) within 16
-# episodes. The evaluation runs 10 s. What else was tried and what it gave: docs/notes.md.
+# past 100 points, on at most 300 inducing points (with 100, Π-PILCO tuning seeds 104 and 107
+# stalled with the pole swinging through upright; with 300 they solved it in 8 and 11
+# episodes). The evaluation runs 10 s. What else was tried and what it gave: docs/notes.md.
 env: pi_mdp/CartpoleSwingup-v0
 model:
   horizon: 60
@@ -19,7 +19,7 @@ model:
   policy_restarts: 3        # also optimise three fresh random policies per episode ...
   restart_screen_iterations: 20   # ... 20 iterations each; the best goes on, then the best wins
   sparse_threshold: 100     # above this many GP points ...
-  num_inducing: 100         # ... a sparse GP on this many inducing points
+  num_inducing: 300         # ... a sparse GP on at most this many inducing points
   angle_observations: [[1, 2]]   # (cos θ, sin θ) at observation indices 1 and 2
   policy_kwargs: {n_basis: 50}
 train:
