@@ -178,6 +178,9 @@ def log_iteration(
         logger.record("gp/fit_seconds", report.seconds)
         logger.record("gp/sparse", int(report.sparse))
         record["gp_seconds"] = report.seconds
+    if "lengthscales_reset" in info:
+        logger.record("pilco/lengthscales_reset", info["lengthscales_reset"])
+        record["lengthscales_reset"] = float(info["lengthscales_reset"])
     if "opt" in info:
         opt = info["opt"]
         predicted_return = model.settings.horizon - opt["best_loss"]

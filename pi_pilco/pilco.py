@@ -102,6 +102,7 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
         angle_observations: Sequence[Sequence[int]] | None = None,
         policy_restarts: int = 0,
         restart_screen_iterations: int | None = None,
+        lengthscale_reset: float | None = None,
         parallel_restarts: bool = False,
         propagation: str = "moments",
         n_particles: int = 100,
@@ -373,6 +374,21 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
         self.policy.initialise(states.mean(0), std, self._torch_gen)
         self._policy_initialised = True
 
+    def _reset_blind_lengthscales(self) -> int:
+        """Set the policy lengthscales longer than ``lengthscale_reset`` times their input's
+        spread in the data back to that spread; return how many were reset."""
+        log_ell = getattr(self.policy, "log_lengthscales", None)
+        if log_ell is None:  # a policy without lengthscales (linear)
+            return 0
+        factor = self.settings.lengthscale_reset
+        assert factor is not None
+        states = torch.as_tensor(self.inputs[:, : self.policy.obs_dim], dtype=DTYPE)
+        spread = states.std(0).clamp_min(1e-12).expand_as(log_ell)
+        with torch.no_grad():
+            blind = log_ell.exp() > factor * spread
+            log_ell.copy_(torch.where(blind, spread.log(), log_ell))
+        return int(blind.sum())
+
     def _optimise_policy(self) -> dict[str, Any]:
         """Optimise from the current policy, then from ``policy_restarts`` fresh random
         initialisations (drawn around all data so far); keep the best predicted return."""
@@ -514,6 +530,8 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
                 )
                 if not self._policy_initialised:
                     self._initialise_policy()
+                elif self.settings.lengthscale_reset is not None:
+                    info["lengthscales_reset"] = self._reset_blind_lengthscales()
                 info["opt"] = self._optimise_policy()
                 with torch.no_grad():
                     # for the logs: over the horizon and at least the real episode's model

@@ -92,6 +92,13 @@ class PILCOSettings:
         the rest of ``policy_iterations`` and compare it with the warm start then. Three
         restarts screened for 20 of 100 iterations cost 1.4 optimisations instead of 3.
         None: every fresh start is optimised in full.
+    :param lengthscale_reset: before each warm-started policy optimisation, set every policy
+        lengthscale longer than this many times the data's spread of its input back to that
+        spread (policies with lengthscales: the RBF ones). A lengthscale that long means the
+        policy no longer sees that input, and its gradient vanishes there, so the optimiser
+        cannot bring it back by itself: stalled cart-pole runs end with the sin θ lengthscale
+        at 20–120 data spreads, blind to the side of upright the pole is on. Logged as
+        ``pilco/lengthscales_reset``. None (default): never.
     :param parallel_restarts: with ``policy_restarts``, optimise the fresh starts in a forked
         second process while this one optimises the warm start (POSIX only). The result is
         bit-identical to running them one after the other (on one machine, at one thread
@@ -131,6 +138,7 @@ class PILCOSettings:
     angle_observations: tuple[tuple[int, int], ...] | None = None
     policy_restarts: int = 0
     restart_screen_iterations: int | None = None
+    lengthscale_reset: float | None = None
     parallel_restarts: bool = False
     propagation: str = "moments"
     n_particles: int = 100
@@ -171,6 +179,13 @@ class PILCOSettings:
                 f"restart_screen_iterations must be an integer in [1, policy_iterations="
                 f"{self.policy_iterations}), or None, got {screen!r}"
             )
+        reset = self.lengthscale_reset
+        if reset is not None and (
+            isinstance(reset, bool) or not isinstance(reset, int | float) or not reset >= 1
+        ):
+            raise ValueError(
+                f"lengthscale_reset must be a number >= 1 (data spreads), or None, got {reset!r}"
+            )
         if not isinstance(self.parallel_restarts, bool):
             raise ValueError(
                 f"parallel_restarts must be true or false, got {self.parallel_restarts!r}"
@@ -195,6 +210,7 @@ class PILCOSettings:
         # normalised to plain data: floats, tuples (hashable and JSON-ready)
         set_ = object.__setattr__
         set_(self, "cost_exploration", float(b))
+        set_(self, "lengthscale_reset", None if reset is None else float(reset))
         set_(self, "checkpoint", bool(self.checkpoint))
         set_(self, "cost_target", _as_floats("cost_target", self.cost_target))
         set_(self, "cost_weight", _as_floats("cost_weight", self.cost_weight))

@@ -624,6 +624,9 @@ def test_bad_settings_and_env_without_cost():
         ("cost_exploration", "-0.2"),
         ("num_inducing", 0),
         ("sparse_threshold", -1),
+        ("lengthscale_reset", 0.5),
+        ("lengthscale_reset", True),
+        ("lengthscale_reset", "10"),
     ]:
         with pytest.raises(ValueError, match=name):
             PiPILCO("RBFPolicy", pendulum(), **{name: value})
@@ -1035,3 +1038,30 @@ def test_state_plots_use_the_declared_names_and_say_the_units():
     fig = prediction_figure(means, covs, np.zeros((4, 2)), ["a (Π)", "b (Π)"], "in Π units")
     assert fig._suptitle.get_text() == "in Π units"
     assert [ax.get_title() for ax in fig.axes] == ["a (Π)", "b (Π)"]
+
+
+def test_blind_lengthscales_are_reset_to_the_datas_spread_before_a_warm_start():
+    model = small_model(pendulum(), lengthscale_reset=10.0).learn(STEPS)
+    spread = torch.as_tensor(model.inputs[:, : model.policy.obs_dim]).std(0)
+    with torch.no_grad():
+        model.policy.log_lengthscales[0, 2] = float(torch.log(50 * spread[2]))  # blind to θ̇
+        model.policy.log_lengthscales[0, 0] = float(torch.log(5 * spread[0]))  # long, not blind
+    before = model.policy.log_lengthscales.detach().clone()
+    assert model._reset_blind_lengthscales() == 1
+    after = model.policy.log_lengthscales.detach()
+    assert float(after[0, 2]) == pytest.approx(float(torch.log(spread[2])))
+    torch.testing.assert_close(after[0, :2], before[0, :2], rtol=0, atol=0)
+    assert model._reset_blind_lengthscales() == 0
+    # in training: counted in the history of every learned episode
+    model.policy.log_lengthscales.data[0, 2] = float(torch.log(50 * spread[2]))
+    model.learn(5, reset_num_timesteps=False)
+    assert model.history[-1]["lengthscales_reset"] == 1.0
+
+
+def test_without_lengthscale_reset_training_is_unchanged():
+    """The option off (the default) is the code path of before: no record, same policy."""
+    a = small_model(pendulum()).learn(STEPS)
+    b = small_model(pendulum(), lengthscale_reset=1e6).learn(STEPS)  # never fires
+    assert "lengthscales_reset" not in a.history[-1] and b.history[-1]["lengthscales_reset"] == 0
+    for pa, pb in zip(a.policy.parameters(), b.policy.parameters(), strict=True):
+        torch.testing.assert_close(pa, pb, rtol=0, atol=0)

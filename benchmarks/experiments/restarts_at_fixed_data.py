@@ -8,8 +8,12 @@ nominal context (``--out DIR`` also writes them to
 policy with Gaussian noise of SIGMA times each parameter tensor's spread added (0: the
 policy itself, warm-started as in training). ``--set KEY=VALUE`` (repeatable) changes a
 setting of the loaded model for the optimisation, e.g. ``--set horizon=80`` or
-``--set cost_exploration=-0.2``: does another objective leave a stalled policy? Run from the
-repository root::
+``--set cost_exploration=-0.2``: does another objective leave a stalled policy?
+``--reset-blind FACTOR`` first sets each policy lengthscale longer than FACTOR times the
+data's spread of its input (an input the policy has stopped seeing, where the gradient
+vanishes) back to that spread, as ``lengthscale_reset=FACTOR`` does in training;
+``--add-linear`` makes the policy an :class:`~pi_pilco.RBFLinearPolicy` with zero gain.
+Run from the repository root::
 
     python benchmarks/experiments/restarts_at_fixed_data.py cartpole-pilco-natural-seed3 200 4
 """
@@ -28,7 +32,8 @@ from benchmarks._io import command_line, machine, write_json_atomic
 from benchmarks.cell_run import cell_env
 from benchmarks.cells import Cell
 from benchmarks.evaluation import pilco_success_at
-from pi_pilco import PiPILCO
+from pi_pilco import PiPILCO, RBFLinearPolicy
+from pi_pilco.policies import make_policy
 
 ENV_ID = "pi_mdp/CartpoleSwingup-v0"
 STUDY = Path(__file__).resolve().parents[1] / "results" / "paper"
@@ -57,6 +62,15 @@ def main() -> None:
         metavar="KEY=VALUE",
         help="a setting of the loaded model to change for the optimisation (repeatable)",
     )
+    parser.add_argument(
+        "--reset-blind",
+        type=float,
+        metavar="FACTOR",
+        help="reset policy lengthscales longer than FACTOR times their input's spread to it",
+    )
+    parser.add_argument(
+        "--add-linear", action="store_true", help="add a zero linear feedback to the policy"
+    )
     args = parser.parse_args()
     overrides = {}
     for item in args.set:
@@ -72,6 +86,11 @@ def main() -> None:
     model.inputs, model.targets = model.inputs[: args.n], model.targets[: args.n]
     model.dynamics.fit(model.inputs, model.targets, iterations=model.gp_iterations)
     nominal = cast(Any, env.unwrapped).get_context()
+    if args.add_linear:
+        rbf = model.policy
+        spaces = cast(Any, rbf.observation_space), cast(Any, rbf.action_space)
+        model.policy = make_policy(RBFLinearPolicy, *spaces, model.policy_kwargs)
+        model.policy.load_state_dict(rbf.state_dict(), strict=False)  # A = 0, b = 0
     own = [p.detach().clone() for p in model.policy.parameters()]
     noise = torch.Generator().manual_seed(0)
     rows = []
@@ -84,6 +103,9 @@ def main() -> None:
                     spread = value.std() if value.numel() > 1 else value.abs()
                     draw = torch.randn(value.shape, generator=noise, dtype=value.dtype)
                     param.copy_(value + args.perturb * spread * draw)
+        if args.reset_blind is not None:
+            model.lengthscale_reset = args.reset_blind
+            print(f"start {start}: reset {model._reset_blind_lengthscales()} lengthscale(s)")
         result = model._lbfgs_policy()
         row = pilco_success_at(model, ENV_ID, nominal, 20, 12345, 200, transform)
         predicted = model.horizon - result["best_loss"]
@@ -105,6 +127,8 @@ def main() -> None:
     if args.out is not None:
         suffix = "" if args.perturb is None else f"_perturb{args.perturb:g}"
         suffix += "".join(f"_{key}{value}" for key, value in overrides.items())
+        suffix += "" if args.reset_blind is None else f"_resetblind{args.reset_blind:g}"
+        suffix += "_linear" if args.add_linear else ""
         args.out.mkdir(parents=True, exist_ok=True)
         write_json_atomic(
             args.out / f"restarts_{args.cell}_n{args.n}{suffix}.json",
@@ -116,6 +140,8 @@ def main() -> None:
                 "iterations": args.iterations,
                 "perturb": args.perturb,
                 "overrides": overrides,
+                "reset_blind": args.reset_blind,
+                "add_linear": args.add_linear,
                 "rows": rows,
             },
         )
