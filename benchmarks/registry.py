@@ -137,8 +137,6 @@ def algo_config(algo: str, system: str, override: dict[str, Any] | None = None) 
 #: the keys of a PILCO config's "model" section besides the settings (the sweep sets the
 #: seed, the log folder and the device itself)
 PILCO_MODEL_EXTRA = frozenset({"policy", "policy_kwargs", "verbose"})
-#: the policy classes a PILCO config's ``model.policy`` may name (default ``RBFPolicy``)
-PILCO_POLICIES = ("RBFPolicy", "LinearPolicy", "RBFLinearPolicy")
 #: model keys whose values can only be checked against an env (its observation size)
 _PILCO_ENV_KEYS = frozenset({"policy_kwargs", "cost_target", "cost_weight", "angle_observations"})
 
@@ -258,7 +256,7 @@ def check_pilco_values(cfg: dict[str, Any], name: str) -> None:
 
     :raises ConfigError: naming the section and the error.
     """
-    from pi_pilco import PILCOSettings
+    from pi_pilco import PILCOSettings, PiPILCO
 
     train, ev = cfg.get("train", {}), cfg.get("eval", {})
     for section, key in (("train", "max_episodes"), ("eval", "n_episodes"), ("eval", "steps")):
@@ -283,9 +281,9 @@ def check_pilco_values(cfg: dict[str, Any], name: str) -> None:
         raise ConfigError(f"{name}: model: verbose must be an integer >= 0, got {verbose!r}")
     model = dict(model)
     policy = model.pop("policy", "RBFPolicy")
-    if policy not in PILCO_POLICIES:
+    if policy not in PiPILCO.policy_aliases:  # the names PiPILCO itself accepts
         raise ConfigError(
-            f"{name}: model.policy must be one of {sorted(PILCO_POLICIES)}, got {policy!r}"
+            f"{name}: model.policy must be one of {sorted(PiPILCO.policy_aliases)}, got {policy!r}"
         )
     try:
         PILCOSettings.from_dict(model)
@@ -293,7 +291,6 @@ def check_pilco_values(cfg: dict[str, Any], name: str) -> None:
             import gymnasium as gym
 
             import pi_mdp  # noqa: F401  (registers the envs)
-            from pi_pilco import PiPILCO
 
             PiPILCO(policy, gym.make(cfg["env"]), **model)
     except (TypeError, ValueError) as err:

@@ -91,6 +91,7 @@ def main() -> None:
         spaces = cast(Any, rbf.observation_space), cast(Any, rbf.action_space)
         model.policy = make_policy(RBFLinearPolicy, *spaces, model.policy_kwargs)
         model.policy.load_state_dict(rbf.state_dict(), strict=False)  # A = 0, b = 0
+    model.lengthscale_reset = args.reset_blind
     own = [p.detach().clone() for p in model.policy.parameters()]
     noise = torch.Generator().manual_seed(0)
     rows = []
@@ -104,7 +105,6 @@ def main() -> None:
                     draw = torch.randn(value.shape, generator=noise, dtype=value.dtype)
                     param.copy_(value + args.perturb * spread * draw)
         if args.reset_blind is not None:
-            model.lengthscale_reset = args.reset_blind
             print(f"start {start}: reset {model._reset_blind_lengthscales()} lengthscale(s)")
         result = model._lbfgs_policy()
         row = pilco_success_at(model, ENV_ID, nominal, 20, 12345, 200, transform)
