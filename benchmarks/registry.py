@@ -40,6 +40,8 @@ POLE_KEYS: dict[str, tuple[str, str]] = {
 }
 #: control step of each env (s), for interaction times
 ENV_DT = {"pi_mdp/Pendulum-v0": 0.05, "pi_mdp/CartpoleSwingup-v0": 0.05}
+#: the PILCO policy class a config gets when its ``model.policy`` is not set
+DEFAULT_PILCO_POLICY = "RBFPolicy"
 #: the Stable-Baselines3 algorithms (class ``stable_baselines3.<NAME>``)
 SB3_ALGOS = ("sac", "td3", "ppo")
 ALGOS = ("pilco", *SB3_ALGOS)
@@ -280,14 +282,14 @@ def check_pilco_values(cfg: dict[str, Any], name: str) -> None:
     if not isinstance(verbose, int) or isinstance(verbose, bool) or verbose < 0:
         raise ConfigError(f"{name}: model: verbose must be an integer >= 0, got {verbose!r}")
     model = dict(model)
-    policy = model.pop("policy", "RBFPolicy")
+    policy = model.pop("policy", DEFAULT_PILCO_POLICY)
     if policy not in PiPILCO.policy_aliases:  # the names PiPILCO itself accepts
         raise ConfigError(
             f"{name}: model.policy must be one of {sorted(PiPILCO.policy_aliases)}, got {policy!r}"
         )
     try:
         PILCOSettings.from_dict(model)
-        if _PILCO_ENV_KEYS & set(model) or policy != "RBFPolicy":
+        if _PILCO_ENV_KEYS & set(model) or policy != DEFAULT_PILCO_POLICY:
             import gymnasium as gym
 
             import pi_mdp  # noqa: F401  (registers the envs)

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks._io import command_line, machine, write_json_atomic
-from benchmarks.registry import ENV_DT
+from benchmarks.registry import DEFAULT_PILCO_POLICY, ENV_DT
 
 __all__ = ["ENV_DT", "train_pilco"]  # ENV_DT lives in the registry; kept here for importers
 
@@ -92,7 +92,7 @@ def train_pilco(
     if resumed is None:
         settings = dict(cfg["model"])
         model = PiPILCO(
-            settings.pop("policy", "RBFPolicy"),
+            settings.pop("policy", DEFAULT_PILCO_POLICY),
             env,
             seed=seed,
             tensorboard_log=tb,
