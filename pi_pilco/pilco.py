@@ -366,12 +366,17 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
             expected = expected + b * costs.std(1).clamp_min(1e-12)
         return states.mean(1), covs, expected
 
-    def _initialise_policy(self) -> None:
-        # relative to the data's spread, so that natural and Π units start alike
+    def _policy_input_spread(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean and spread (std) of the policy's inputs in the data; the spread is floored at
+        1 % of the largest, so that an input that barely varies gets no tiny scale."""
         states = torch.as_tensor(self.inputs[:, : self.policy.obs_dim], dtype=DTYPE)
         std = states.std(0)
-        std = std.clamp_min(1e-2 * float(std.max()) + 1e-12)
-        self.policy.initialise(states.mean(0), std, self._torch_gen)
+        return states.mean(0), std.clamp_min(1e-2 * float(std.max()) + 1e-12)
+
+    def _initialise_policy(self) -> None:
+        # relative to the data's spread, so that natural and Π units start alike
+        mean, spread = self._policy_input_spread()
+        self.policy.initialise(mean, spread, self._torch_gen)
         self._policy_initialised = True
 
     def _reset_blind_lengthscales(self) -> int:
@@ -382,8 +387,7 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
             return 0
         factor = self.settings.lengthscale_reset
         assert factor is not None
-        states = torch.as_tensor(self.inputs[:, : self.policy.obs_dim], dtype=DTYPE)
-        spread = states.std(0).clamp_min(1e-12).expand_as(log_ell)
+        spread = self._policy_input_spread()[1].expand_as(log_ell)
         with torch.no_grad():
             blind = log_ell.exp() > factor * spread
             log_ell.copy_(torch.where(blind, spread.log(), log_ell))

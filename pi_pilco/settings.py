@@ -94,7 +94,8 @@ class PILCOSettings:
         None: every fresh start is optimised in full.
     :param lengthscale_reset: before each warm-started policy optimisation, set every policy
         lengthscale longer than this many times the data's spread of its input back to that
-        spread (policies with lengthscales: the RBF ones). A lengthscale that long means the
+        spread (policies with lengthscales: the RBF ones; spreads floored at 1 % of the
+        largest, as in the policy's initialisation). A lengthscale that long means the
         policy no longer sees that input, and its gradient vanishes there, so the optimiser
         cannot bring it back by itself: stalled cart-pole runs end with the sin θ lengthscale
         at 20–120 data spreads, blind to the side of upright the pole is on. Logged as

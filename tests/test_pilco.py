@@ -1058,6 +1058,21 @@ def test_blind_lengthscales_are_reset_to_the_datas_spread_before_a_warm_start():
     assert model.history[-1]["lengthscales_reset"] == 1.0
 
 
+def test_lengthscale_reset_floors_the_spread_of_an_input_that_barely_varies():
+    """An input whose spread is under 1 % of the largest is reset to that floor, the scale the
+    policy's initialisation gives it, and not to a vanishing lengthscale."""
+    model = small_model(pendulum(), lengthscale_reset=10.0).learn(STEPS)
+    d = model.policy.obs_dim
+    model.inputs[:, 1] = 0.3 + 1e-9 * np.arange(len(model.inputs))  # sin θ all but constant
+    spread = torch.as_tensor(model.inputs[:, :d]).std(0)
+    floor = 1e-2 * float(spread.max()) + 1e-12
+    assert float(spread[1]) < 1e-6 < floor
+    with torch.no_grad():
+        model.policy.log_lengthscales[0, 1] = float(torch.log(torch.tensor(20 * floor)))
+    assert model._reset_blind_lengthscales() == 1
+    assert float(model.policy.log_lengthscales.detach()[0, 1]) == pytest.approx(np.log(floor))
+
+
 def test_without_lengthscale_reset_training_is_unchanged():
     """The option off (the default) is the code path of before: no record, same policy."""
     a = small_model(pendulum()).learn(STEPS)
