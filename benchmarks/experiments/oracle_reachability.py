@@ -3,8 +3,9 @@
 The time-scaled oracle (``pi-bench oracle --env pendulum --time-scaled``) plans over
 ``round(40 √(length multiplier))`` control steps of 0.1 s, but the torque limit stays at
 2 N·m while the torque gravity exerts grows with m·l. A heavy, long pole then needs more
-pumping swings than its stretched horizon holds, and no controller can bring it upright
-within the horizon that PILCO's predicted cost sees.
+pumping swings than its stretched horizon holds, and PILCO's predicted cost sees no upright
+state to aim for. The grid and the horizons are the oracle's own (``oracle_runs``,
+``time_scaled_config`` of ``configs/pilco_pendulum.yaml``).
 
 For every context of the oracle's 5 × 5 grid this script reports:
 
@@ -32,53 +33,53 @@ from typing import Any
 import numpy as np
 
 from benchmarks._io import command_line, machine, write_json_atomic
-from benchmarks.oracle import DEFAULT_POINTS
-from pi_mdp.envs.pendulum import pendulum_step
+from benchmarks.oracle import DEFAULT_POINTS, oracle_runs, time_scaled_config
+from benchmarks.registry import algo_config
+from pi_mdp.envs.pendulum import DT, MAX_TORQUE, pendulum_step
 
 OUT = Path(__file__).resolve().parents[1] / "results" / "oracle_reachability.json"
-NOMINAL_HORIZON = 40  # control steps, configs/pilco_pendulum.yaml
-ACTION_REPEAT = 2  # env steps of 0.05 s per control step
-MAX_TORQUE = 2.0  # N·m
-GRAVITY = 10.0  # m/s²
 REACHED = 0.99  # cos θ at which the pole counts as brought upright (within 8°)
 
 
-def pump_seconds(mass: float, length: float, limit_seconds: float = 30.0) -> float | None:
+def pump_seconds(
+    mass: float, length: float, gravity: float, limit_seconds: float = 30.0
+) -> float | None:
     """Seconds of bang-bang energy pumping from rest hanging down to the upright energy.
 
     :param mass: pole mass (kg).
     :param length: pole length (m).
+    :param gravity: gravity (m/s²).
     :param limit_seconds: give up after this long (None is returned).
     """
     theta, theta_dot = math.pi, 0.0
     inertia = mass * length**2 / 3  # a rod about its end, as in the env's dynamics
-    top = mass * GRAVITY * length / 2
-    dt = 0.05
-    for step in range(int(limit_seconds / dt)):
+    top = mass * gravity * length / 2
+    for step in range(int(limit_seconds / DT)):
         energy = 0.5 * inertia * theta_dot**2 + top * math.cos(theta)
         if energy >= top:
-            return step * dt
+            return step * DT
         torque = MAX_TORQUE if theta_dot >= 0 else -MAX_TORQUE
-        theta, theta_dot = pendulum_step(theta, theta_dot, torque, mass, length, GRAVITY, dt)
+        theta, theta_dot = pendulum_step(theta, theta_dot, torque, mass, length, gravity, DT)
     return None
 
 
-def _highest_cos(torques: np.ndarray, mass: float, length: float) -> np.ndarray:
-    # every row a torque sequence held ACTION_REPEAT env steps per entry; from rest hanging
+def _highest_cos(torques: np.ndarray, context: dict[str, float], repeat: int) -> np.ndarray:
+    # every row a torque sequence held `repeat` env steps per entry; from rest hanging
     theta = np.full(torques.shape[0], math.pi)
     theta_dot = np.zeros(torques.shape[0])
     best = np.full(torques.shape[0], -1.0)
+    m, length, g = context["m"], context["l"], context["g"]
     for k in range(torques.shape[1]):
-        for _ in range(ACTION_REPEAT):
-            theta, theta_dot = pendulum_step(theta, theta_dot, torques[:, k], mass, length, GRAVITY)
+        for _ in range(repeat):
+            theta, theta_dot = pendulum_step(theta, theta_dot, torques[:, k], m, length, g, DT)
         best = np.maximum(best, np.cos(theta))
     return best
 
 
 def best_cos(
-    mass: float,
-    length: float,
+    context: dict[str, float],
     steps: int,
+    repeat: int,
     rng: np.random.Generator,
     samples: int = 2000,
     elites: int = 100,
@@ -86,9 +87,9 @@ def best_cos(
 ) -> float:
     """Highest cos θ that the cross-entropy method finds within ``steps`` control steps.
 
-    :param mass: pole mass (kg).
-    :param length: pole length (m).
-    :param steps: control steps of 0.1 s.
+    :param context: the pendulum's ``m``, ``l`` and ``g``.
+    :param steps: control steps.
+    :param repeat: env steps per control step (the config's ``action_repeat``).
     :param rng: random generator of the search.
     :param samples: torque sequences per iteration.
     :param elites: the best sequences that the next iteration's Gaussian is fitted to.
@@ -98,8 +99,9 @@ def best_cos(
     std = np.full(steps, MAX_TORQUE)
     best = -1.0
     for _ in range(iterations):
-        torques = np.clip(mean + std * rng.standard_normal((samples, steps)), -2.0, 2.0)
-        score = _highest_cos(torques, mass, length)
+        draw = mean + std * rng.standard_normal((samples, steps))
+        torques = np.clip(draw, -MAX_TORQUE, MAX_TORQUE)
+        score = _highest_cos(torques, context, repeat)
         top = np.argsort(score)[-elites:]
         mean, std = torques[top].mean(0), torques[top].std(0) + 0.05  # keep exploring
         best = max(best, float(score.max()))
@@ -113,28 +115,29 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=OUT, help="the JSON file to write")
     args = parser.parse_args()
     rng = np.random.default_rng(args.seed)
-    axis = np.linspace(0.5, 1.5, args.points)
+    base = algo_config("pilco", "pendulum")
+    repeat = int(base["model"].get("action_repeat", 1))
     rows: list[dict[str, Any]] = []
-    for mass in axis:
-        for length in axis:
-            steps = max(1, round(NOMINAL_HORIZON * math.sqrt(length)))
-            cos = best_cos(float(mass), float(length), steps, rng)
-            pump = pump_seconds(float(mass), float(length))
-            rows.append(
-                {
-                    "mass_multiplier": round(float(mass), 4),
-                    "length_multiplier": round(float(length), 4),
-                    "horizon_seconds": round(steps * 0.05 * ACTION_REPEAT, 2),
-                    "pump_seconds": None if pump is None else round(pump, 2),
-                    "best_cos": round(cos, 4),
-                    "reachable": cos >= REACHED,
-                }
-            )
-            print(
-                f"m × {mass:.2f}, l × {length:.2f}: horizon {rows[-1]['horizon_seconds']} s, "
-                f"pump {rows[-1]['pump_seconds']} s, highest cos θ {cos:.3f}",
-                flush=True,
-            )
+    # the oracle's own grid and horizons, so that the check follows its settings
+    for _, mass, length, context in oracle_runs("pendulum", args.points):
+        steps = time_scaled_config(base, length**0.5)["model"]["horizon"]
+        cos = best_cos(context, steps, repeat, rng)
+        pump = pump_seconds(context["m"], context["l"], context["g"])
+        rows.append(
+            {
+                "mass_multiplier": round(mass, 4),
+                "length_multiplier": round(length, 4),
+                "horizon_seconds": round(steps * DT * repeat, 2),
+                "pump_seconds": None if pump is None else round(pump, 2),
+                "best_cos": round(cos, 4),
+                "reachable": cos >= REACHED,
+            }
+        )
+        print(
+            f"m × {mass:.2f}, l × {length:.2f}: horizon {rows[-1]['horizon_seconds']} s, "
+            f"pump {rows[-1]['pump_seconds']} s, highest cos θ {cos:.3f}",
+            flush=True,
+        )
     write_json_atomic(
         args.out,
         {
