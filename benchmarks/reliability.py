@@ -1,7 +1,8 @@
 """PILCO's reliability at its training context, from the cells' ``train.json``: per system and
 variant, how many seeds solved it (strict success ≥ the stopping target on the stopping
-test's start states), the median number of episodes and the median wall time to solve, and
-where the wall time went (GP fits, policy optimisation, stopping tests, the rest).
+test's start states), the median number of episodes and the median wall time to solve, the
+median and summed wall time over all seeds (what the group cost), and where the wall time
+went (GP fits, policy optimisation, stopping tests, the rest).
 
 Works on any folder of cells, evaluated or not (a study, or a tuning folder of ``pi-bench
 train`` runs): ``python -m benchmarks.reliability benchmarks/results/tuning/<folder>``
@@ -94,6 +95,8 @@ def reliability(records: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
             "wall_includes_tests": all("wall_seconds" in r for r in rs),
             "episodes_to_solve": {int(r["seed"]): int(r["episodes"]) for r in solved},
             "median_wall_seconds": float(np.median([_wall(r) for r in rs])),
+            # the whole group's cost, failures (which run to the cap) included
+            "total_wall_seconds": float(sum(_wall(r) for r in rs)),
             "time_split": time_split(rs),
         }
     return out
@@ -113,6 +116,9 @@ def reliability_rows(summary: dict[str, dict[str, Any]]) -> list[dict[str, Any]]
                 "episode cap": "/".join(str(c) for c in s["episode_caps"]),
                 "median episodes to solve": "—" if episodes is None else f"{episodes:g}",
                 "median wall to solve (s)": "—" if wall is None else f"{wall:.0f}",
+                "wall, all seeds: median (s) / total (h)": (
+                    f"{s['median_wall_seconds']:.0f} / {s['total_wall_seconds'] / 3600:.1f}"
+                ),
                 "time: GP / policy / test / other (%)": " / ".join(
                     "—" if v is None else f"{100 * v:.0f}" for v in s["time_split"].values()
                 ),

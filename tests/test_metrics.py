@@ -207,7 +207,8 @@ def test_a_cell_still_being_evaluated_is_left_out_of_the_report(tmp_path):
 def test_reliability_counts_solved_seeds_and_takes_medians_over_them(tmp_path):
     """benchmarks.reliability on a folder of unevaluated cells: solved k of n per system and
     variant, the unsolved seeds named, medians of episodes and wall over the solved only,
-    and where the wall time went (the stopping tests' share only where they were timed)."""
+    the median and total wall over all seeds, and where the wall time went (the stopping
+    tests' share only where they were timed)."""
     from benchmarks.reliability import main, reliability_rows
 
     def record(variant, seed, solved, episodes, wall, tests_timed=True):
@@ -248,6 +249,9 @@ def test_reliability_counts_solved_seeds_and_takes_medians_over_them(tmp_path):
     assert natural["time_split"]["policy"] == pytest.approx(0.75)
     rows = {r["variant"]: r for r in reliability_rows(summary)}
     assert rows["pi"]["time: GP / policy / test / other (%)"] == "10 / 60 / 20 / 10"
+    # over all seeds, the unsolved one included: median 300 s, 1 300 s = 0.36 h in all
+    assert pi["total_wall_seconds"] == 1300.0
+    assert rows["pi"]["wall, all seeds: median (s) / total (h)"] == "300 / 0.4"
     assert rows["pi"]["solved"] == "2 of 3" and rows["pi"]["unsolved seeds"] == "102"
     assert rows["natural"]["unsolved seeds"] == "—"
     with pytest.raises(SystemExit, match="no PILCO cell"):
