@@ -1,11 +1,13 @@
-"""Breakdowns of the PILCO cells' grids quoted in docs/reproducing.md.
+"""Breakdowns of the PILCO cells' grids quoted in docs/reproducing.md (``--algo`` another
+algorithm's).
 
 Per variant: mean strict success over the 11 × 11 grid where m·l ≤ m₀·l₀ and where m·l >
 m₀·l₀ (the actuator boundary of the pendulum); the grid's mean strict success per length
 multiplier (over masses and seeds) and per mass multiplier (over lengths and seeds); and the
 mean over seeds of the strict success along each 1-D sweep (length alone, mass alone).
 
-    python benchmarks/experiments/pilco_breakdown.py benchmarks/results/paper
+    python benchmarks/experiments/pilco_breakdown.py benchmarks/results/paper_rerun
+    python benchmarks/experiments/pilco_breakdown.py benchmarks/results/paper_rerun --algo sac
 
 It prints them; ``--out DIR`` also writes them to ``DIR/pilco_breakdown.txt``.
 """
@@ -23,15 +25,15 @@ from benchmarks.report import load_cells
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 
 
-def breakdown(root: Path) -> list[str]:
-    """The breakdown lines of the PILCO cells of the study folder ``root``."""
+def breakdown(root: Path, algo: str = "pilco") -> list[str]:
+    """The breakdown lines of the ``algo`` cells of the study folder ``root``."""
     lines: list[str] = []
     grid: dict[tuple[str, str], list[tuple[float, float]]] = defaultdict(list)
     sweeps: dict[tuple[str, str, str], list[list[float]]] = defaultdict(list)
     axes: dict[tuple[str, str, str], list[float]] = {}
     marginals: dict[tuple[str, str], list[np.ndarray]] = defaultdict(list)
-    for (system, algo, variant), seeds in sorted(load_cells(root).items()):
-        if algo != "pilco":
+    for (system, cell_algo, variant), seeds in sorted(load_cells(root).items()):
+        if cell_algo != algo:
             continue
         for _seed, record in sorted(seeds.items()):
             ml = record["mass_length"]
@@ -84,12 +86,13 @@ def main() -> None:
         "root",
         type=Path,
         nargs="?",
-        default=RESULTS / "paper",
+        default=RESULTS / "paper_rerun",
         help="study folder (holds cells/); default: the committed study",
     )
+    parser.add_argument("--algo", default="pilco", help="the algorithm whose cells (default pilco)")
     parser.add_argument("--out", type=Path, help="also write pilco_breakdown.txt into this folder")
     args = parser.parse_args()
-    lines = breakdown(args.root)
+    lines = breakdown(args.root, args.algo)
     print("\n".join(lines))
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
