@@ -20,13 +20,18 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.report import load_cells
+from benchmarks.report import _nominal_index, load_cells, success_rates
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 
 
-def breakdown(root: Path, algo: str = "pilco") -> list[str]:
-    """The breakdown lines of the ``algo`` cells of the study folder ``root``."""
+def breakdown(root: Path, algo: str = "pilco", solved: bool = False) -> list[str]:
+    """The breakdown lines of the ``algo`` cells of the study folder ``root``, with strict
+    success recomputed from the evaluation files' final states as the report does.
+
+    :param solved: keep only the seeds that solved the training context (strict success
+        ≥ 0.9 at the grid's nominal cell, the report's "solved at c_train").
+    """
     lines: list[str] = []
     grid: dict[tuple[str, str], list[tuple[float, float]]] = defaultdict(list)
     sweeps: dict[tuple[str, str, str], list[list[float]]] = defaultdict(list)
@@ -37,23 +42,24 @@ def breakdown(root: Path, algo: str = "pilco") -> list[str]:
             continue
         for _seed, record in sorted(seeds.items()):
             ml = record["mass_length"]
+            strict = success_rates(ml)[0]
+            if solved and strict[_nominal_index(ml)] < 0.9:
+                continue
             inside: list[float] = []
             outside: list[float] = []
-            for row, a_m, a_l in zip(
-                ml["rows"], ml["mass_multipliers"], ml["length_multipliers"], strict=True
+            for rate, a_m, a_l in zip(
+                strict, ml["mass_multipliers"], ml["length_multipliers"], strict=True
             ):
-                (inside if a_m * a_l <= 1.0 + 1e-9 else outside).append(row["success_strict"])
+                (inside if a_m * a_l <= 1.0 + 1e-9 else outside).append(float(rate))
             grid[system, variant].append((float(np.mean(inside)), float(np.mean(outside))))
             shape = tuple(ml["shape"])  # rows: mass multipliers, columns: length multipliers
-            marginals[system, variant].append(
-                np.asarray([r["success_strict"] for r in ml["rows"]]).reshape(shape)
-            )
+            marginals[system, variant].append(strict.reshape(shape))
             axes[system, variant, "grid_mass"] = sorted(set(ml["mass_multipliers"]))
             axes[system, variant, "grid_length"] = sorted(set(ml["length_multipliers"]))
             for sweep in ("mass", "length"):
                 data = record[sweep]
                 key = system, variant, sweep
-                sweeps[key].append([r["success_strict"] for r in data["rows"]])
+                sweeps[key].append(list(success_rates(data)[0]))
                 axes[key] = data[f"{sweep}_multipliers"]
     for (system, variant), values in sorted(grid.items()):
         v = np.asarray(values)
@@ -90,9 +96,12 @@ def main() -> None:
         help="study folder (holds cells/); default: the committed study",
     )
     parser.add_argument("--algo", default="pilco", help="the algorithm whose cells (default pilco)")
+    parser.add_argument(
+        "--solved", action="store_true", help="only the seeds that solved the training context"
+    )
     parser.add_argument("--out", type=Path, help="also write pilco_breakdown.txt into this folder")
     args = parser.parse_args()
-    lines = breakdown(args.root, args.algo)
+    lines = breakdown(args.root, args.algo, args.solved)
     print("\n".join(lines))
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
