@@ -91,8 +91,9 @@ def test_initialisation_starts_without_linear_feedback() -> None:
     policy.initialise(
         torch.zeros(3, dtype=DT), torch.ones(3, dtype=DT), torch.Generator().manual_seed(0)
     )
-    assert float(policy.A.abs().sum()) == 0.0 and float(policy.b.abs().sum()) == 0.0
-    assert float(policy.weights.abs().sum()) > 0.0
+    assert float(policy.A.detach().abs().sum()) == 0.0
+    assert float(policy.b.detach().abs().sum()) == 0.0
+    assert float(policy.weights.detach().abs().sum()) > 0.0
 
 
 def test_pilco_saves_and_loads_it(tmp_path) -> None:
