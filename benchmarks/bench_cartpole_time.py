@@ -12,7 +12,8 @@ Two parts:
 * with ``--episode N``: one whole episode's policy optimisation at ``N`` GP points with the
   config's restarts (benchmarks/configs/pilco_cartpole.yaml), one after the other and with
   ``parallel_restarts`` (the fresh starts in a second process), from the same data and
-  policy; the two must end at the same policy.
+  policy; the two must end at the same policy. For the one after the other, each L-BFGS
+  run's trace: its evaluations and how many of them reached 90 % and 99 % of its gain.
 
 Usage: ``python -m benchmarks.bench_cartpole_time [--sizes 160 320 640] [--sparse-threshold
 100 --inducing] [--episode 320] [--cells benchmarks/results/paper_rerun/cells] [--out ...]``
@@ -95,6 +96,26 @@ def unit_costs(n: int, sparse_threshold: int, num_inducing: int, repeats: int) -
     }
 
 
+def optimiser_trace(losses: list[float]) -> dict[str, Any]:
+    """Where one L-BFGS run's gain came: its evaluations, first and best loss, and the
+    evaluations it took to reach 90 % and 99 % of its gain (``losses``: every finite
+    evaluation's loss, in order)."""
+    best, first = min(losses), losses[0]
+    gain = first - best
+    running = [min(losses[: k + 1]) for k in range(len(losses))]
+
+    def evaluations_to(fraction: float) -> int:
+        return next(k + 1 for k, v in enumerate(running) if first - v >= fraction * gain)
+
+    return {
+        "evaluations": len(losses),
+        "first_loss": first,
+        "best_loss": best,
+        "evaluations_to_90pct_gain": evaluations_to(0.9),
+        "evaluations_to_99pct_gain": evaluations_to(0.99),
+    }
+
+
 def episode_costs(n: int) -> dict[str, Any]:
     """One episode's policy optimisation at ``n`` points with the config's restarts, one
     after the other and in two processes, from the same data and policy (fresh process)."""
@@ -110,6 +131,16 @@ def episode_costs(n: int) -> dict[str, Any]:
     generator = model._torch_gen.get_state()
     out: dict[str, Any] = {"n": n, "gp_fit_s": gp_fit, **settings}
     ends = []
+    traces: list[dict[str, Any]] = []
+    lbfgs = model._lbfgs_policy
+
+    def traced(label: str | None = "policy", iterations: int | None = None) -> dict[str, Any]:
+        result: dict[str, Any] = lbfgs(label, iterations)
+        if not model.parallel_restarts:
+            traces.append(optimiser_trace(result["losses"]))
+        return result
+
+    model._lbfgs_policy = traced
     for parallel in (False, True):
         with torch.no_grad():
             for p, v in zip(model.policy.parameters(), start_params, strict=True):
@@ -124,6 +155,7 @@ def episode_costs(n: int) -> dict[str, Any]:
         if parallel:
             out["branch_s"] = result["branch_seconds"]
         ends.append([p.detach().clone() for p in model.policy.parameters()])
+    out["sequential_runs"] = traces
     out["same_policy"] = all(torch.equal(a, b) for a, b in zip(*ends, strict=True))
     out["speedup"] = out["sequential_s"] / out["parallel_s"]
     return out

@@ -162,3 +162,18 @@ def test_a_failing_fresh_branch_names_the_childs_error():
 
     with pytest.raises(RuntimeError, match=r"(?s)forked process \d+ raised.*iteration 7"):
         minimise_with_restarts(minimise, [x], reinitialise, 1, 30, forked_minimise=broken)
+
+
+def test_optimiser_trace_counts_evaluations_to_the_gain() -> None:
+    from benchmarks.bench_cartpole_time import optimiser_trace
+
+    # gain 10 - 0 = 10: 90 % (loss <= 1) first at evaluation 4, 99 % (<= 0.1) at 6; the rise
+    # at evaluation 5 does not count
+    trace = optimiser_trace([10.0, 5.0, 2.0, 1.0, 3.0, 0.05, 0.0])
+    assert trace == {
+        "evaluations": 7,
+        "first_loss": 10.0,
+        "best_loss": 0.0,
+        "evaluations_to_90pct_gain": 4,
+        "evaluations_to_99pct_gain": 6,
+    }
