@@ -15,6 +15,10 @@ Two parts:
   policy; the two must end at the same policy. For the one after the other, each L-BFGS
   run's trace: its evaluations and how many of them reached 90 % and 99 % of its gain.
 
+With ``--profile N SPARSE_THRESHOLD INDUCING`` it only prints where one value and gradient's
+time goes at ``N`` points: the torch operators by self time and the Python functions by
+cumulative time.
+
 Usage: ``python -m benchmarks.bench_cartpole_time [--sizes 160 320 640] [--sparse-threshold
 100 --inducing] [--episode 320] [--cells benchmarks/results/paper_rerun/cells] [--out ...]``
 """
@@ -94,6 +98,38 @@ def unit_costs(n: int, sparse_threshold: int, num_inducing: int, repeats: int) -
         "value_and_grad_s_median": float(np.median(times)),
         "repeats": repeats,
     }
+
+
+def profile_case(n: int, sparse_threshold: int, num_inducing: int, top: int = 25) -> str:
+    """Where one value and gradient's time goes at ``n`` points: the torch operators by self
+    time (``torch.profiler``) and the Python functions by cumulative time (``cProfile``),
+    as text."""
+    import cProfile
+    import io
+    import pstats
+
+    from torch.profiler import ProfilerActivity, profile
+
+    model, _ = _model_at(n, sparse_threshold=sparse_threshold, num_inducing=num_inducing)
+
+    def value_and_grad() -> None:
+        model.policy.zero_grad()
+        model.predict_trajectory()[2].sum().backward()
+
+    value_and_grad()  # warm-up
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        value_and_grad()
+    events = prof.key_averages()
+    calls = sum(e.count for e in events if e.key.startswith("aten::"))
+    out = io.StringIO()
+    out.write(f"n = {n}: {calls} aten operator calls in one value and gradient\n")
+    out.write(events.table(sort_by="self_cpu_time_total", row_limit=top))
+    profiler = cProfile.Profile()
+    profiler.enable()
+    value_and_grad()
+    profiler.disable()
+    pstats.Stats(profiler, stream=out).sort_stats("cumulative").print_stats(top)
+    return out.getvalue()
 
 
 def optimiser_trace(losses: list[float]) -> dict[str, Any]:
@@ -217,10 +253,24 @@ def main(argv: list[str] | None = None) -> None:
         "parallel restarts",
     )
     parser.add_argument("--cells", type=Path, default=CELLS, help="a study's cells/ folder")
+    parser.add_argument(
+        "--profile",
+        nargs=3,
+        type=int,
+        metavar=("N", "SPARSE_THRESHOLD", "INDUCING"),
+        help="only print where one value and gradient's time goes at N points (torch "
+        "operators and Python functions) and exit",
+    )
     parser.add_argument("--case", nargs=3, type=int, help=argparse.SUPPRESS)
     parser.add_argument("--episode-case", type=int, help=argparse.SUPPRESS)
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
+    if args.profile:
+        import torch
+
+        torch.set_num_threads(1)
+        print(profile_case(*args.profile))
+        return
     if args.case:
         n, threshold, inducing = args.case
         print(json.dumps(unit_costs(n, threshold, inducing, repeats=args.repeats)))

@@ -177,3 +177,13 @@ def test_optimiser_trace_counts_evaluations_to_the_gain() -> None:
         "evaluations_to_90pct_gain": 4,
         "evaluations_to_99pct_gain": 6,
     }
+
+
+@pytest.mark.slow
+def test_profile_case_names_the_operators_and_the_moment_matching() -> None:
+    from benchmarks.bench_cartpole_time import profile_case
+
+    text = profile_case(40, 10**9, 300, top=40)
+    calls = int(text.split(": ", 1)[1].split(" aten", 1)[0])
+    assert calls > 10_000  # 60 moment-matched steps with their backward
+    assert "aten::bmm" in text and "gp0_forward" in text
