@@ -104,9 +104,9 @@ class PILCOSettings:
         second process while this one optimises the warm start (POSIX only). The result is
         bit-identical to running them one after the other (on one machine, at one thread
         count), and an episode's optimisation takes the longer of the two branches instead
-        of their sum (0.65 of it, 1.55× faster, for a cart-pole episode with three screened
-        restarts). For a run that has two
-        cores to itself; beside other runs it only makes them share the cores.
+        of their sum (0.50 of it, 2.0× faster, for a cart-pole episode with three screened
+        restarts on 300 inducing points). For a run that has two cores to itself; beside
+        other runs it only makes them share the cores.
     :param propagation: how the predicted return is computed: ``"moments"``, PILCO's analytic
         moment matching (one Gaussian per step), or ``"particles"``, MC-PILCO's estimator
         (``n_particles`` states sampled through the GP by reparameterisation, the cost at each;
