@@ -6,7 +6,7 @@ Commands (rl-zoo's shape)::
     pi-bench evaluate runs/pendulum-pilco-pi-seed0
     pi-bench report runs/
     pi-bench oracle --env pendulum --out runs/paper   # PILCO trained at each of 5 x 5 contexts
-    pi-bench reproduce --quick            # a few minutes: Π-PILCO vs PILCO on the pendulum
+    pi-bench reproduce --quick            # 10-15 minutes: Π-PILCO vs PILCO on the pendulum
     pi-bench reproduce --workers 2        # the full study of docs/benchmarks.md (hours)
 """
 
@@ -388,7 +388,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_oracle)
 
     p = sub.add_parser(
-        "reproduce", help="the whole paper study (--quick: a few minutes)", formatter_class=fmt
+        "reproduce", help="the whole paper study (--quick: 10-15 minutes)", formatter_class=fmt
     )
     p.add_argument(
         "--quick", action="store_true", help="the quick study (configs/study_quick.yaml)"

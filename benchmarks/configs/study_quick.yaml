@@ -1,6 +1,6 @@
-# A few-minute version of the study: Π-PILCO vs PILCO on the pendulum, one seed (seed 1 of the
+# A 10–15 minute version of the study: Π-PILCO vs PILCO on the pendulum, one seed (seed 1 of the
 # paper study's), the paper's PILCO settings with at most 10 episodes instead of 16 (so that a
-# seed that does not solve the training context ends within the few minutes), fewer evaluation
+# seed that does not solve the training context ends within them), fewer evaluation
 # episodes per context (10 instead of 100).
 systems: [pendulum]
 algos:
