@@ -26,6 +26,7 @@ Usage: ``python -m benchmarks.bench_cartpole_time [--sizes 160 320 640] [--spars
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import subprocess
 import sys
@@ -74,21 +75,23 @@ def _model_at(n: int, **settings: Any) -> Any:
     return model, gp_fit
 
 
+def _value_and_grad(model: Any) -> None:
+    """One value and gradient of the predicted return with respect to the policy."""
+    model.policy.zero_grad()
+    model.predict_trajectory()[2].sum().backward()
+
+
 def unit_costs(n: int, sparse_threshold: int, num_inducing: int, repeats: int) -> dict[str, Any]:
     """GP fit and value-and-gradient seconds at ``n`` points (run in a fresh process)."""
     import numpy as np
 
     model, gp_fit = _model_at(n, sparse_threshold=sparse_threshold, num_inducing=num_inducing)
 
-    def value_and_grad() -> None:
-        model.policy.zero_grad()
-        model.predict_trajectory()[2].sum().backward()
-
-    value_and_grad()
+    _value_and_grad(model)
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
-        value_and_grad()
+        _value_and_grad(model)
         times.append(time.perf_counter() - start)
     return {
         "n": n,
@@ -112,13 +115,9 @@ def profile_case(n: int, sparse_threshold: int, num_inducing: int, top: int = 25
 
     model, _ = _model_at(n, sparse_threshold=sparse_threshold, num_inducing=num_inducing)
 
-    def value_and_grad() -> None:
-        model.policy.zero_grad()
-        model.predict_trajectory()[2].sum().backward()
-
-    value_and_grad()  # warm-up
+    _value_and_grad(model)  # warm-up
     with profile(activities=[ProfilerActivity.CPU]) as prof:
-        value_and_grad()
+        _value_and_grad(model)
     events = prof.key_averages()
     calls = sum(e.count for e in events if e.key.startswith("aten::"))
     out = io.StringIO()
@@ -126,7 +125,7 @@ def profile_case(n: int, sparse_threshold: int, num_inducing: int, top: int = 25
     out.write(events.table(sort_by="self_cpu_time_total", row_limit=top))
     profiler = cProfile.Profile()
     profiler.enable()
-    value_and_grad()
+    _value_and_grad(model)
     profiler.disable()
     pstats.Stats(profiler, stream=out).sort_stats("cumulative").print_stats(top)
     return out.getvalue()
@@ -138,7 +137,7 @@ def optimiser_trace(losses: list[float]) -> dict[str, Any]:
     evaluation's loss, in order)."""
     best, first = min(losses), losses[0]
     gain = first - best
-    running = [min(losses[: k + 1]) for k in range(len(losses))]
+    running = list(itertools.accumulate(losses, min))  # best loss so far
 
     def evaluations_to(fraction: float) -> int:
         return next(k + 1 for k, v in enumerate(running) if first - v >= fraction * gain)
