@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks._io import decode_array
-from benchmarks.report import Group, _nominal_index, success_rates
+from benchmarks.report import Group, nominal_index, success_rates
 
 __all__ = ["estimation_data", "estimation_figure", "estimation_rows", "scale_errors"]
 
@@ -91,7 +91,7 @@ def estimation_data(
             solved = [
                 i
                 for i, m in enumerate(acc["measured"])
-                if m[_nominal_index(g)] >= 0.9  # solved its training context (measured)
+                if m[nominal_index(g)] >= 0.9  # solved its training context (measured)
             ]
             baseline = _baseline(groups, system, algo, grid_name)
             g["groups"][algo] = {
@@ -133,7 +133,7 @@ def _baseline(
     rates = [success_rates(e[grid])[0] for _, e in sorted(seeds.items()) if grid in e]
     if not rates:
         return {}
-    nominal = _nominal_index(next(e[grid] for e in seeds.values() if grid in e))
+    nominal = nominal_index(next(e[grid] for e in seeds.values() if grid in e))
     solved = [r for r in rates if r[nominal] >= 0.9]
     return {
         "baseline": variant,

@@ -27,7 +27,7 @@ from benchmarks.metrics import bootstrap_ci, controllable_area, controllable_are
 from benchmarks.registry import SYSTEMS as SYSTEM_NAMES
 from benchmarks.registry import ConfigError
 
-__all__ = ["TAUS", "aggregate", "load_cells", "write_report"]
+__all__ = ["TAUS", "aggregate", "load_cells", "nominal_index", "success_rates", "write_report"]
 
 TAUS = np.linspace(0.0, 1.0, 51)
 Group = tuple[str, str, str]  # system, algo, variant
@@ -96,7 +96,9 @@ def _check_pilco_model(path: Path) -> None:
         raise ValueError(f"{path.name} cannot be read ({type(err).__name__}: {err})") from err
 
 
-def _nominal_index(record: dict[str, Any]) -> int:
+def nominal_index(record: dict[str, Any]) -> int:
+    """Index of the training context (mass and length multipliers 1) in an evaluation
+    record's contexts: the nearest one where the grid lacks it exactly."""
     mass = np.asarray(record["mass_multipliers"])
     length = np.asarray(record["length_multipliers"])
     return int(np.argmin(np.abs(mass - 1.0) + np.abs(length - 1.0)))
@@ -120,7 +122,7 @@ def _per_seed(record: dict[str, Any]) -> dict[str, Any]:
     rows = record["rows"]
     returns = np.array([r["mean_return"] for r in rows])
     strict, paper = success_rates(record)
-    nominal = _nominal_index(record)
+    nominal = nominal_index(record)
     r_train = float(returns[nominal])
     return {
         "returns": returns,

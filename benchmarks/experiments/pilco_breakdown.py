@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.report import _nominal_index, load_cells, success_rates
+from benchmarks.report import load_cells, nominal_index, success_rates
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 
@@ -43,7 +43,7 @@ def breakdown(root: Path, algo: str = "pilco", solved: bool = False) -> list[str
         for _seed, record in sorted(seeds.items()):
             ml = record["mass_length"]
             strict = success_rates(ml)[0]
-            if solved and strict[_nominal_index(ml)] < 0.9:
+            if solved and strict[nominal_index(ml)] < 0.9:
                 continue
             inside: list[float] = []
             outside: list[float] = []
