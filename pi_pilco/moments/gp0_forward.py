@@ -14,7 +14,7 @@ import torch
 from pi_pilco.moments import gp0_plan
 from pi_pilco.moments.gp0_plan import LOG_TINY, cat1, plan
 
-__all__ = ["GP0Saved", "gp0_forward"]
+__all__ = ["GP0Saved", "gp0_forward", "pair_block_products"]
 
 
 class GP0Saved(NamedTuple):
@@ -131,39 +131,14 @@ def gp0_forward(
     Xd = torch.cat([rhs[:E], lhs[:E]], -1) if grad else rhs  # (E, n, 2k)
     if grad and B is None:
         Xd = ba[:E] * Xd
+    Xr = Xl = None
     if off and grad:
         Xr, Xl = bb[E:] * rhs[E:], ba[E:] * lhs[E:]
-        Y2 = lhs.new_zeros(P - E, n, k)
     keep_q = B is not None and need is not None and need[6]
     keep_qb = B is not None and need is not None and need[3]
-    rows = max(1, min(n, gp0_plan.BLOCK // (P * n)))
-    buf = lhs.new_empty(P * rows * n)
-    rhsT = rhs.mT.contiguous()
-    Yd, Y1, Qs, Qb = [], [], [], []
-    for r0 in range(0, n, rows):
-        r1 = min(n, r0 + rows)
-        Qc = torch.bmm(lhs[:, r0:r1], rhsT, out=buf[: P * (r1 - r0) * n].view(P, r1 - r0, n))
-        Qc.clamp_min_(LOG_TINY).exp_()  # rows r0:r1 of every Q_ab
-        Qa, Qo = Qc[:E], Qc[E:]
-        if B is None and not grad:
-            Y1.append(torch.bmm(Qc, bb))
-            continue
-        if off:
-            if grad:
-                Y1.append(torch.bmm(Qo, Xr))
-                Y2.baddbmm_(Qo.mT, Xl[:, r0:r1])
-            else:
-                Y1.append(torch.bmm(Qo, bb[E:]))
-        if B is not None:
-            if keep_qb:
-                Qb.append(torch.bmm(Qa, ba[:E]))
-            if keep_q:
-                Qs.append(Qa.clone())
-            Qa.mul_(B[:, r0:r1])  # W_aa (Qc is not used again)
-        if grad:
-            Yd.append(torch.bmm(Qa, Xd))
-        else:
-            Yd.append(Qa.sum((-2, -1)))
+    Yd, Y1, Y2, Qs, Qb = pair_block_products(
+        lhs, rhs, B, ba, bb, Xd, Xr, Xl, E, grad, keep_q, keep_qb
+    )
     if not grad:
         if B is None:
             Eff = (ba[:, :, 0] * cat1(Y1)[:, :, 0]).sum(-1)  # (P,)
@@ -181,6 +156,7 @@ def gp0_forward(
         Wd = ba[:E] * Wd
     Gl, Gr = Wd[:, :, :k], Wd[:, :, k:]  # dEff_p / dlhs_p, dEff_p / drhs_p
     if off:
+        assert Y2 is not None
         Y1o = cat1(Y1)
         Gl = torch.cat([Gl, ba[E:] * Y1o])
         Gr = torch.cat([Gr, bb[E:] * Y2])
@@ -197,3 +173,79 @@ def gp0_forward(
         nu, nuq, iLam, s2, T, Lw, Rw, Tw, Wm, q, bq, u, Gl, Gr, Qbb, Qtba, M, Qd, ell, sf2, iK
     )
     return (M, V, C), saved
+
+
+#: ``(Yd, Y1, Y2, Qs, Qb)`` of :func:`pair_block_products`
+PairProducts = tuple[
+    list[torch.Tensor],
+    list[torch.Tensor],
+    torch.Tensor | None,
+    list[torch.Tensor],
+    list[torch.Tensor],
+]
+
+
+def pair_block_products(
+    lhs: torch.Tensor,
+    rhs: torch.Tensor,
+    B: torch.Tensor | None,
+    ba: torch.Tensor,
+    bb: torch.Tensor,
+    Xd: torch.Tensor,
+    Xr: torch.Tensor | None,
+    Xl: torch.Tensor | None,
+    E: int,
+    grad: bool,
+    keep_q: bool,
+    keep_qb: bool,
+) -> PairProducts:
+    """The products of the pair matrices ``Q_p = exp(lhs_p rhs_p^T)`` (``(P, n, n)``, diagonal
+    pairs first) that :func:`gp0_forward` needs, made block by block of rows while each block
+    is in cache (:data:`~pi_pilco.moments.gp0_plan.BLOCK` elements).
+
+    With ``grad`` (``Xr`` and ``Xl`` given when there are off-diagonal pairs): ``Yd`` the
+    diagonal pairs' ``(Q_aa * B_a) Xd_a`` (``Q_aa Xd_a`` without ``B``), ``Y1`` and ``Y2`` the
+    off-diagonal pairs' ``Q_p Xr_p`` and ``Q_p^T Xl_p``. Without: ``Yd`` the sums of ``Q_aa *
+    B_a`` and ``Y1`` the products with ``bb`` (of every pair without ``B``, of the
+    off-diagonal ones with it). ``Qs`` holds the blocks of ``Q_aa`` if ``keep_q`` and ``Qb``
+    those of ``Q_aa ba_a`` if ``keep_qb``.
+
+    :return: ``(Yd, Y1, Y2, Qs, Qb)``: lists of blocks (joined along rows by the caller) and
+        ``Y2`` (or None).
+    """
+    P, n, k = lhs.shape
+    off = P > E
+    Y2 = lhs.new_zeros(P - E, n, k) if off and grad else None
+    rows = max(1, min(n, gp0_plan.BLOCK // (P * n)))
+    buf = lhs.new_empty(P * rows * n)
+    rhsT = rhs.mT.contiguous()
+    Yd: list[torch.Tensor] = []
+    Y1: list[torch.Tensor] = []
+    Qs: list[torch.Tensor] = []
+    Qb: list[torch.Tensor] = []
+    for r0 in range(0, n, rows):
+        r1 = min(n, r0 + rows)
+        Qc = torch.bmm(lhs[:, r0:r1], rhsT, out=buf[: P * (r1 - r0) * n].view(P, r1 - r0, n))
+        Qc.clamp_min_(LOG_TINY).exp_()  # rows r0:r1 of every Q_ab
+        Qa, Qo = Qc[:E], Qc[E:]
+        if B is None and not grad:
+            Y1.append(torch.bmm(Qc, bb))
+            continue
+        if off:
+            if grad:
+                assert Xr is not None and Xl is not None and Y2 is not None
+                Y1.append(torch.bmm(Qo, Xr))
+                Y2.baddbmm_(Qo.mT, Xl[:, r0:r1])
+            else:
+                Y1.append(torch.bmm(Qo, bb[E:]))
+        if B is not None:
+            if keep_qb:
+                Qb.append(torch.bmm(Qa, ba[:E]))
+            if keep_q:
+                Qs.append(Qa.clone())
+            Qa.mul_(B[:, r0:r1])  # W_aa (Qc is not used again)
+        if grad:
+            Yd.append(torch.bmm(Qa, Xd))
+        else:
+            Yd.append(Qa.sum((-2, -1)))
+    return Yd, Y1, Y2, Qs, Qb
