@@ -283,7 +283,7 @@ def _add_parallel_restarts(p: argparse.ArgumentParser) -> None:
         "--parallel-restarts",
         action="store_true",
         help="PILCO: optimise the fresh policy starts in a second process beside the warm "
-        "start (the same results, about 1.5x faster, for one run on an otherwise idle 2-core "
+        "start (the same results, 1.5-2x faster, for one run on an otherwise idle 2-core "
         "machine: use it with --workers 1)",
     )
 
