@@ -210,6 +210,19 @@ def pair_block_products(
     off-diagonal ones with it). ``Qs`` holds the blocks of ``Q_aa`` if ``keep_q`` and ``Qb``
     those of ``Q_aa ba_a`` if ``keep_qb``.
 
+    :param lhs: row factors ``[nu C_p, e_a, 1]``, ``(P, n, k)``.
+    :param rhs: column factors ``[nu, 1, e_b]``, ``(P, n, k)``.
+    :param B: ``beta_a beta_a^T - iK_a`` of the diagonal pairs, ``(E, n, n)``, or None (RBF
+        network).
+    :param ba: each pair's first-output weights ``beta_a``, ``(P, n, 1)``.
+    :param bb: each pair's second-output weights ``beta_b``, ``(P, n, 1)``.
+    :param Xd: the diagonal pairs' right factors, ``(E, n, 2k)`` with ``grad`` (``rhs`` without).
+    :param Xr: ``bb * rhs`` of the off-diagonal pairs, or None.
+    :param Xl: ``ba * lhs`` of the off-diagonal pairs, or None.
+    :param E: number of outputs (the first ``E`` pairs are the diagonal ones).
+    :param grad: make the products the analytic backward needs.
+    :param keep_q: also keep the blocks of ``Q_aa`` (for the gradient of ``iK``).
+    :param keep_qb: also keep the blocks of ``Q_aa ba_a`` (for the gradient of ``beta``).
     :return: ``(Yd, Y1, Y2, Qs, Qb)``: lists of blocks (joined along rows by the caller) and
         ``Y2`` (or None).
     """
