@@ -39,14 +39,29 @@ def git_revision() -> str:
     return f"{rev}+dirty" if dirty else rev or "unknown"
 
 
+def cpu_model() -> str:
+    """The CPU's model name (Linux: ``/proc/cpuinfo``), else the platform's processor."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def machine() -> dict[str, Any]:
-    """What the numbers were measured on, and at which commit."""
+    """What the numbers were measured on, and at which commit. The CPU model and torch's
+    kernel set (``cpu_capability``) are recorded because PILCO runs are bit-identical only on
+    one kind of CPU: other kernels round differently, and a run's chaos does the rest."""
     import torch
 
     return {
         "git": git_revision(),
         "python": platform.python_version(),
         "processor": platform.processor() or platform.machine(),
+        "cpu_model": cpu_model(),
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "cpu_count": os.cpu_count(),
         "torch": torch.__version__,
         "torch_threads": torch.get_num_threads(),

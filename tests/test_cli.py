@@ -852,3 +852,19 @@ def test_the_incomplete_line_needs_a_study_config_of_its_own(tmp_path):
     )
     (tmp_path / "study.json").write_text(json.dumps({**study, "pairs": [["pilco", "pendulum"]]}))
     assert unfinished_cells(tmp_path) == (0, [])
+
+
+def test_results_record_the_cpu_and_torch_kernel_set():
+    """PILCO runs are bit-identical only on one kind of CPU, so every results file names it."""
+    from pathlib import Path
+
+    from benchmarks._io import machine
+
+    m = machine()
+    assert m["cpu_capability"] == torch.backends.cpu.get_cpu_capability()
+    cpuinfo = Path("/proc/cpuinfo")
+    lines = cpuinfo.read_text().splitlines() if cpuinfo.exists() else []
+    names = [ln.split(":", 1)[1].strip() for ln in lines if ln.startswith("model name")]
+    if names:  # Linux on x86; elsewhere the platform's processor
+        assert m["cpu_model"] == names[0]
+    assert isinstance(m["cpu_model"], str) and m["cpu_model"]
