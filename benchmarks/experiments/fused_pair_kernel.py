@@ -26,7 +26,6 @@ The kernel is a probe: the package does not use it. It needs a C++ compiler, ``n
 
 from __future__ import annotations
 
-import argparse
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -34,9 +33,14 @@ from typing import Any
 
 import torch
 
-from benchmarks._io import command_line, machine, write_json_atomic
-from benchmarks.bench_cartpole_time import _model_at, _value_and_grad
-from benchmarks.experiments.gp0_float32 import NEED, record_dynamics_inputs
+from benchmarks._io import write_json_atomic
+from benchmarks.bench_cartpole_time import _value_and_grad
+from benchmarks.experiments.gp0_float32 import (
+    NEED,
+    dynamics_case,
+    probe_arguments,
+    probe_header,
+)
 from pi_pilco.moments import gp0
 from pi_pilco.moments import gp0_forward as gp0_forward_module
 
@@ -65,22 +69,10 @@ def fused_blocks(kernel: Any) -> Callable[..., Any]:
     """A drop-in for :func:`~pi_pilco.moments.gp0_forward.pair_block_products` that runs the
     kernel where gradients are made and no ``Q`` is kept, and the torch blocks elsewhere."""
 
-    def blocks(
-        lhs: torch.Tensor,
-        rhs: torch.Tensor,
-        B: torch.Tensor | None,
-        ba: torch.Tensor,
-        bb: torch.Tensor,
-        Xd: torch.Tensor,
-        Xr: torch.Tensor | None,
-        Xl: torch.Tensor | None,
-        E: int,
-        grad: bool,
-        keep_q: bool,
-        keep_qb: bool,
-    ) -> Any:
+    def blocks(*args: Any) -> Any:
+        lhs, rhs, B, _ba, _bb, Xd, Xr, Xl, E, grad, keep_q, keep_qb = args
         if not grad or keep_q or keep_qb:
-            return TORCH_BLOCKS(lhs, rhs, B, ba, bb, Xd, Xr, Xl, E, grad, keep_q, keep_qb)
+            return TORCH_BLOCKS(*args)
         P, n, k = lhs.shape
         if Xr is None or Xl is None:  # diagonal pairs only
             Xr, Xl = lhs.new_zeros(0, n, k), lhs.new_zeros(0, n, k)
@@ -182,16 +174,9 @@ def primitives(kernel: Any, repeats: int) -> dict[str, float]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("n", type=int, help="GP points (the sparse GP past 100, on 300)")
-    parser.add_argument("--repeats", type=int, default=7)
-    parser.add_argument("--out", type=Path, help="also write the results as JSON")
-    args = parser.parse_args()
-    torch.set_num_threads(1)
-    kernel = load_kernel()
-    blocks = fused_blocks(kernel)
-    model, _ = _model_at(args.n, sparse_threshold=100, num_inducing=300)
-    calls = record_dynamics_inputs(model)
+    args = probe_arguments(__doc__.splitlines()[0], repeats=7)
+    blocks = fused_blocks(kernel := load_kernel())
+    model, calls = dynamics_case(args.n)
     errors = moment_errors(calls, blocks)
     print("largest difference relative to the output's largest entry:", errors, flush=True)
 
@@ -221,12 +206,7 @@ def main() -> None:
         write_json_atomic(
             args.out,
             {
-                "command": command_line(),
-                "machine": machine(),
-                "n": args.n,
-                "gp_points": int(calls[0][2].shape[0]),
-                "calls_per_rollout": len(calls),
-                "repeats": args.repeats,
+                **probe_header(args, calls),
                 "max_relative_difference": errors,
                 "dynamics_forwards_s": {**fwd, "speedup": fwd["torch"] / fwd["fused"]},
                 "value_and_grad_s": {**vg, "speedup": vg["torch"] / vg["fused"]},

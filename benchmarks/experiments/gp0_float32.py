@@ -72,15 +72,38 @@ def timed(calls: list[tuple[torch.Tensor, ...]], need: Any, repeats: int) -> tup
     return sorted(seconds)[len(seconds) // 2], outs
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def probe_arguments(description: str, repeats: int) -> argparse.Namespace:
+    """The gp0 probes' command line: ``n`` (GP points), ``--repeats`` and ``--out``."""
+    parser = argparse.ArgumentParser(description=description)
     parser.add_argument("n", type=int, help="GP points (the sparse GP past 100, on 300)")
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=repeats)
     parser.add_argument("--out", type=Path, help="also write the results as JSON")
-    args = parser.parse_args()
+    return parser.parse_args()
+
+
+def dynamics_case(n: int) -> tuple[Any, list[tuple[torch.Tensor, ...]]]:
+    """On one thread, the cart-pole model fitted on ``n`` points and its dynamics-GP calls
+    along one predicted rollout (:func:`record_dynamics_inputs`)."""
     torch.set_num_threads(1)
-    model, _ = _model_at(args.n, sparse_threshold=100, num_inducing=300)
-    calls64 = record_dynamics_inputs(model)
+    model, _ = _model_at(n, sparse_threshold=100, num_inducing=300)
+    return model, record_dynamics_inputs(model)
+
+
+def probe_header(args: argparse.Namespace, calls: list[tuple[torch.Tensor, ...]]) -> dict:
+    """The head of a gp0 probe's JSON: its command, the machine, the GP points and calls."""
+    return {
+        "command": command_line(),
+        "machine": machine(),
+        "n": args.n,
+        "gp_points": int(calls[0][2].shape[0]),
+        "calls_per_rollout": len(calls),
+        "repeats": args.repeats,
+    }
+
+
+def main() -> None:
+    args = probe_arguments(__doc__.splitlines()[0], repeats=5)
+    _, calls64 = dynamics_case(args.n)
     calls32 = [tuple(a.float() for a in c) for c in calls64]
     rows: dict[str, Any] = {}
     for mode, need in (("no_grad", None), ("with_backward_products", NEED)):
@@ -107,12 +130,7 @@ def main() -> None:
         write_json_atomic(
             args.out,
             {
-                "command": command_line(),
-                "machine": machine(),
-                "n": args.n,
-                "gp_points": int(calls64[0][2].shape[0]),
-                "calls_per_rollout": len(calls64),
-                "repeats": args.repeats,
+                **probe_header(args, calls64),
                 **rows,
             },
         )
