@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from benchmarks._io import command_line, machine, write_json_atomic
+from benchmarks._io import command_line, cpu_model, machine, write_json_atomic
 from benchmarks.registry import DEFAULT_PILCO_POLICY, ENV_DT
 
 __all__ = ["ENV_DT", "train_pilco"]  # ENV_DT lives in the registry; kept here for importers
@@ -60,7 +60,9 @@ def train_pilco(
     :param parallel_restarts: optimise the fresh policy starts in a second process
         (:class:`~pi_pilco.PILCOSettings`); it changes the wall time, not the results, so it
         is not part of the run's config (a run may resume with the other choice). Each
-        episode's row records it.
+        episode's row records it, and the CPU that ran it (``cpu``: model and torch's kernel
+        set); a resume on another kind of CPU says so, since the run then reproduces neither
+        machine's whole run.
     """
     from typing import cast
 
@@ -88,6 +90,8 @@ def train_pilco(
         env = pi_mdp.PiMDPWrapper(env)
     tb = str(folder / "tb") if tensorboard else None
     identity = run_identity(env_id, variant, seed, cfg, context)
+    # which CPU ran each episode: a run is bit-identical only on one kind of CPU
+    this_cpu = f"{cpu_model()} ({torch.backends.cpu.get_cpu_capability()})"
     resumed = load_checkpoint(folder, identity, env, tensorboard_log=tb)
     if resumed is None:
         settings = dict(cfg["model"])
@@ -108,6 +112,13 @@ def train_pilco(
         test_seconds = progress["test_seconds"]
         commands = [*progress["commands"], command_line()]
         print(f"{log_prefix}resumed after episode {len(episodes)} ({train_seconds:.0f} s)")
+        before = episodes[-1].get("cpu") if episodes else None
+        if before is not None and before != this_cpu:
+            print(
+                f"{log_prefix}episode {len(episodes)} ran on {before}, this machine is "
+                f"{this_cpu}: the run goes on with this CPU's rounding, so it reproduces "
+                f"neither machine's whole run"
+            )
     transform = cast(pi_mdp.PiMDPWrapper, env).transform if variant == "pi" else None
     nominal = cast(Any, env.unwrapped).get_context()
     ev, tr = cfg["eval"], cfg["train"]
@@ -123,6 +134,7 @@ def train_pilco(
         train_seconds += time.perf_counter() - start
         row: dict[str, Any] = dict(model.history[-1])
         row["parallel_restarts"] = parallel_restarts
+        row["cpu"] = this_cpu
         if episode > model.n_random_episodes:
             test_start = time.perf_counter()
             row.update(

@@ -105,6 +105,25 @@ def test_a_run_solved_at_its_last_checkpoint_writes_its_files_without_training(
     assert result["solved"] and result["episodes"] == 2
 
 
+def test_each_episode_names_its_cpu_and_a_resume_on_another_says_so(tmp_path, monkeypatch, capsys):
+    from benchmarks import train as train_module
+
+    cfg = config("pendulum")
+    cfg["train"]["max_episodes"] = 3
+    with monkeypatch.context() as patch:
+        stop_after(patch, 2)
+        with pytest.raises(StopError):
+            train_pilco(SYSTEMS["pendulum"], "pi", 0, cfg, tmp_path / "cell")
+    here = f"{train_module.cpu_model()} ({torch.backends.cpu.get_cpu_capability()})"
+    monkeypatch.setattr(train_module, "cpu_model", lambda: "Other CPU 9000")
+    capsys.readouterr()
+    result = train_pilco(SYSTEMS["pendulum"], "pi", 0, cfg, tmp_path / "cell")
+    assert [row["cpu"] for row in result["history"]] == [here, here, result["history"][2]["cpu"]]
+    assert result["history"][2]["cpu"].startswith("Other CPU 9000 (")
+    out = capsys.readouterr().out
+    assert f"episode 2 ran on {here}, this machine is Other CPU 9000" in out
+
+
 def test_a_checkpoint_of_another_run_is_refused_by_name(tmp_path, monkeypatch):
     cfg = config("pendulum")
     with monkeypatch.context() as patch:
