@@ -50,6 +50,14 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+def cpu_kind() -> str:
+    """The CPU model with torch's kernel set, e.g. ``"AMD EPYC (AVX2)"``: what a PILCO run's
+    rounding depends on besides the code, the seed and the thread count."""
+    import torch
+
+    return f"{cpu_model()} ({torch.backends.cpu.get_cpu_capability()})"
+
+
 def machine() -> dict[str, Any]:
     """What the numbers were measured on, and at which commit. The CPU model and torch's
     kernel set (``cpu_capability``) are recorded because PILCO runs are bit-identical only on

@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from benchmarks._io import command_line, cpu_model, machine, write_json_atomic
+from benchmarks._io import command_line, cpu_kind, machine, write_json_atomic
 from benchmarks.registry import DEFAULT_PILCO_POLICY, ENV_DT
 
 __all__ = ["ENV_DT", "train_pilco"]  # ENV_DT lives in the registry; kept here for importers
@@ -91,7 +91,7 @@ def train_pilco(
     tb = str(folder / "tb") if tensorboard else None
     identity = run_identity(env_id, variant, seed, cfg, context)
     # which CPU ran each episode: a run is bit-identical only on one kind of CPU
-    this_cpu = f"{cpu_model()} ({torch.backends.cpu.get_cpu_capability()})"
+    this_cpu = cpu_kind()
     resumed = load_checkpoint(folder, identity, env, tensorboard_log=tb)
     if resumed is None:
         settings = dict(cfg["model"])

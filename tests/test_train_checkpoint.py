@@ -106,7 +106,7 @@ def test_a_run_solved_at_its_last_checkpoint_writes_its_files_without_training(
 
 
 def test_each_episode_names_its_cpu_and_a_resume_on_another_says_so(tmp_path, monkeypatch, capsys):
-    from benchmarks import train as train_module
+    from benchmarks import _io
 
     cfg = config("pendulum")
     cfg["train"]["max_episodes"] = 3
@@ -114,8 +114,8 @@ def test_each_episode_names_its_cpu_and_a_resume_on_another_says_so(tmp_path, mo
         stop_after(patch, 2)
         with pytest.raises(StopError):
             train_pilco(SYSTEMS["pendulum"], "pi", 0, cfg, tmp_path / "cell")
-    here = f"{train_module.cpu_model()} ({torch.backends.cpu.get_cpu_capability()})"
-    monkeypatch.setattr(train_module, "cpu_model", lambda: "Other CPU 9000")
+    here = _io.cpu_kind()
+    monkeypatch.setattr(_io, "cpu_model", lambda: "Other CPU 9000")
     capsys.readouterr()
     result = train_pilco(SYSTEMS["pendulum"], "pi", 0, cfg, tmp_path / "cell")
     assert [row["cpu"] for row in result["history"]] == [here, here, result["history"][2]["cpu"]]
