@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -103,11 +104,9 @@ def moment_errors(calls: list[tuple[torch.Tensor, ...]], blocks: Callable[..., A
     for args in calls:
         outs = []
         for impl in (TORCH_BLOCKS, blocks):
-            gp0_forward_module.pair_block_products = impl
-            (M, V, C), saved = _forward(args)
+            (M, V, C), saved = with_blocks(impl, partial(_forward, args))()
             assert saved is not None
             outs.append((M, V, C, saved.Gl, saved.Gr))
-        gp0_forward_module.pair_block_products = TORCH_BLOCKS
         for name, ref, new in zip(names, outs[0], outs[1], strict=True):
             worst[name] = max(worst[name], _rel(new, ref))
     return worst
@@ -193,9 +192,9 @@ def main() -> None:
             _forward(c)
 
     fwd = alternating({"torch": forwards, "fused": with_blocks(blocks, forwards)}, args.repeats)
+    value_and_grad = partial(_value_and_grad, model)
     vg = alternating(
-        {"torch": lambda: _value_and_grad(model), "fused": with_blocks(blocks, gradient)},
-        args.repeats,
+        {"torch": value_and_grad, "fused": with_blocks(blocks, value_and_grad)}, args.repeats
     )
     prim = primitives(kernel, args.repeats)
     for label, s in (("60 dynamics forwards", fwd), ("value and gradient", vg)):
