@@ -34,6 +34,8 @@ from pi_pilco.env_interface import (
 )
 from pi_pilco.gp import GPDynamicsModel
 from pi_pilco.moments import gp_moment_match, rollout
+from pi_pilco.moments.gp0_compiled import kernel as gp0_kernel
+from pi_pilco.moments.gp0_compiled import moments_backend
 from pi_pilco.optimisation import max_evaluations, minimise_lbfgs, minimise_with_restarts
 from pi_pilco.particles import ParticleNoise, particle_rollout
 from pi_pilco.policies import LinearPolicy, PILCOPolicy, RBFLinearPolicy, RBFPolicy, make_policy
@@ -106,6 +108,7 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
         parallel_restarts: bool = False,
         propagation: str = "moments",
         n_particles: int = 100,
+        moments_backend: str = "torch",
         n_threads: int | None = 1,
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
@@ -328,16 +331,17 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
         cost: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] = self.cost.expected_cost
         if b != 0.0:
             cost = partial(self.cost.exploring_cost, b=b)
-        means, covs, costs = rollout(
-            self.init_mean,
-            self.init_cov,
-            self.policy.moment_match,
-            dynamics,
-            horizon,
-            cost,
-            self.settings.checkpoint,
-            self.angle_layout,
-        )
+        with moments_backend(self.settings.moments_backend):
+            means, covs, costs = rollout(
+                self.init_mean,
+                self.init_cov,
+                self.policy.moment_match,
+                dynamics,
+                horizon,
+                cost,
+                self.settings.checkpoint,
+                self.angle_layout,
+            )
         assert costs is not None
         return means, covs, costs
 
@@ -480,7 +484,12 @@ class PiPILCO(SettingsAttributes, BaseAlgorithm):
 
         Torch runs with ``n_threads`` threads during the call; the caller's count is restored
         afterwards, also when training raises.
+
+        :raises RuntimeError: with ``moments_backend="cpp"`` where its kernel cannot be built
+            (before any episode runs).
         """
+        if self.settings.moments_backend == "cpp":
+            gp0_kernel()  # build it now, or fail with the reason before any work is done
         with torch_threads(self.settings.n_threads):
             try:
                 return self._learn(

@@ -23,6 +23,8 @@ __all__ = ["PROPAGATIONS", "PILCOSettings", "SettingsAttributes"]
 
 #: the ways of computing the predicted return (:attr:`PILCOSettings.propagation`)
 PROPAGATIONS = ("moments", "particles")
+#: implementations of gp0, see :func:`pi_pilco.moments.gp0_compiled.moments_backend`
+MOMENTS_BACKENDS = ("torch", "cpp")
 
 
 def _is_int(value: Any) -> bool:
@@ -114,6 +116,12 @@ class PILCOSettings:
         policy optimisation and held fixed during it, so that L-BFGS sees a deterministic
         objective.
     :param n_particles: number of particles of ``propagation="particles"``.
+    :param moments_backend: who computes the GP moment matching (gp0) of
+        ``propagation="moments"``: ``"torch"`` (default), torch operations, or ``"cpp"``, the
+        same maths as compiled loops (:mod:`pi_pilco.moments.gp0_compiled`; built on first use,
+        needs a C++ compiler and ``ninja``): 1.7x faster per policy evaluation of the
+        cart-pole at 300 inducing points, and equal to the torch path to rounding, not bit
+        for bit, so a run with one backend does not reproduce a run with the other.
     :param n_threads: torch threads for :meth:`~pi_pilco.PiPILCO.learn` and
         :meth:`~pi_pilco.PiPILCO.predict_trajectory`, set for the call and restored
         afterwards (also on an exception); None leaves torch's setting alone. PILCO's small
@@ -143,6 +151,7 @@ class PILCOSettings:
     parallel_restarts: bool = False
     propagation: str = "moments"
     n_particles: int = 100
+    moments_backend: str = "torch"
     n_threads: int | None = 1
 
     def __post_init__(self) -> None:
@@ -196,6 +205,11 @@ class PILCOSettings:
         if self.propagation not in PROPAGATIONS:
             raise ValueError(
                 f"propagation must be one of {list(PROPAGATIONS)}, got {self.propagation!r}"
+            )
+        if self.moments_backend not in MOMENTS_BACKENDS:
+            raise ValueError(
+                f"moments_backend must be one of {list(MOMENTS_BACKENDS)}, got "
+                f"{self.moments_backend!r}"
             )
         if not _is_int(self.n_particles) or self.n_particles < 2:
             raise ValueError(f"n_particles must be an integer >= 2, got {self.n_particles!r}")

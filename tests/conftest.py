@@ -1,4 +1,4 @@
-"""Shared test settings: one torch thread (2-core machines; see DESIGN §6 on contention)."""
+"""Shared test settings: one torch thread (several contend on a 2-core machine)."""
 
 import os
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import torch
 
 from pi_pilco.moments.gp0_backward import gp0_backward
+from pi_pilco.moments.gp0_compiled import current_backend, gp0_compiled, supports
 from pi_pilco.moments.gp0_forward import GP0Saved, gp0_forward
 from pi_pilco.moments.gp0_plan import LOG_TINY, pair_index
 
@@ -87,6 +88,9 @@ def gp_moment_match(
     :param S: input covariance, shape ``(D, D)``.
     :param analytic_grad: use the hand-written backward (fast, first derivatives only);
         ``False`` differentiates the forward with autograd (slower, supports double backward).
+        With it, inside :func:`~pi_pilco.moments.gp0_compiled.moments_backend` ``("cpp")``,
+        the compiled kernel computes the call where it can
+        (:func:`~pi_pilco.moments.gp0_compiled.supports`).
     :return: ``(M, V, C)``: mean ``(E,)``, covariance ``(E, E)`` and ``S^{-1} Cov[x, f]``
         of shape ``(D, E)``.
     """
@@ -94,6 +98,8 @@ def gp_moment_match(
     args = (m, S, p.X, p.beta, p.lengthscales, p.signal_variance, p.iK)
     if not analytic_grad:
         return gp0_plain(m, _sym(S), *args[2:])
+    if current_backend() == "cpp" and supports(p, m, S):
+        return gp0_compiled(p, m, S)
     B = p.diag_weights()
     if torch.is_grad_enabled() and any(t is not None and t.requires_grad for t in args):
         M, V, C = _GPMomentMatch.apply(*args, B)
