@@ -1,0 +1,129 @@
+"""How much faster is ``moments_backend="cpp"`` than the torch path on the cart-pole?
+
+At the study's cart-pole config (horizon 60, 50 RBF basis functions, θ augmented with sin/cos,
+one torch thread) and ``n`` GP points of random-force episodes (the dense GP below 100 points,
+else the sparse GP on 300 inducing points, as the study's config):
+
+* one value and gradient of the predicted return on each backend, the two run in turn
+  ``--repeats`` times (medians), and how far the cpp backend's return and policy gradient are
+  from the torch path's (relative to the largest entry);
+* with ``--episode``: one episode's whole policy optimisation (the config's warm start and
+  three screened restarts, one after the other) on each backend from the same data and
+  policy: its seconds, best predicted loss and each start's. The two optimisations part at
+  rounding and may end at different policies (PILCO's optimisation is chaotic).
+
+Usage: ``python -m benchmarks.bench_moments_backend [--sizes 160 320] [--repeats 7]
+[--episode 320] [--out benchmarks/results/moments_backend.json]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from benchmarks._io import command_line, machine, write_json_atomic
+from benchmarks.bench_cartpole_time import _model_at, _value_and_grad
+from pi_pilco.moments import gp0_compiled
+
+RESULTS = Path(__file__).resolve().parent / "results" / "moments_backend.json"
+#: the study's cart-pole config: the sparse GP on 300 inducing points past 100 points
+SPARSE = {"sparse_threshold": 100, "num_inducing": 300}
+
+
+def _gradient(model: Any) -> tuple[float, torch.Tensor]:
+    model.policy.zero_grad()
+    value = model.predict_trajectory()[2].sum()
+    value.backward()
+    return float(value.detach()), torch.cat([p.grad.reshape(-1) for p in model.policy.parameters()])
+
+
+def value_and_grad(n: int, repeats: int) -> dict[str, Any]:
+    """Both backends' seconds per value and gradient at ``n`` points, alternating."""
+    model, _ = _model_at(n, **SPARSE)
+    seconds: dict[str, list[float]] = {"torch": [], "cpp": []}
+    found = {}
+    for backend in seconds:  # warm-up (and the kernel's build), and the values compared
+        model.moments_backend = backend
+        found[backend] = _gradient(model)
+    for _ in range(repeats):
+        for backend, times in seconds.items():
+            model.moments_backend = backend
+            start = time.perf_counter()
+            _value_and_grad(model)
+            times.append(time.perf_counter() - start)
+    median = {k: sorted(v)[len(v) // 2] for k, v in seconds.items()}
+    (v_t, g_t), (v_c, g_c) = found["torch"], found["cpp"]
+    return {
+        "n": n,
+        "gp_points": int(model.dynamics.moment_params().X.shape[0]),
+        "value_and_grad_s": median,
+        "speedup": median["torch"] / median["cpp"],
+        "return_relative_difference": abs(v_c - v_t) / abs(v_t),
+        "gradient_relative_difference": float((g_c - g_t).abs().max() / g_t.abs().max()),
+        "repeats": repeats,
+    }
+
+
+def episode(n: int) -> dict[str, Any]:
+    """One episode's policy optimisation at ``n`` points on each backend, from the same data,
+    policy and random state (restarts one after the other)."""
+    from benchmarks.registry import algo_config
+
+    cfg = algo_config("pilco", "cartpole", None)["model"]
+    keys = ("policy_iterations", "policy_restarts", "restart_screen_iterations")
+    model, _ = _model_at(n, **SPARSE, **{k: cfg[k] for k in keys})
+    start_params = [p.detach().clone() for p in model.policy.parameters()]
+    generator = model._torch_gen.get_state()
+    out: dict[str, Any] = {"n": n, **{k: cfg[k] for k in keys}}
+    for backend in ("torch", "cpp"):
+        with torch.no_grad():
+            for p, v in zip(model.policy.parameters(), start_params, strict=True):
+                p.copy_(v)
+        model._torch_gen.set_state(generator)
+        model.moments_backend = backend
+        start = time.perf_counter()
+        result = model._optimise_policy()
+        out[backend] = {
+            "seconds": time.perf_counter() - start,
+            "best_loss": float(result["best_loss"]),
+            "restart_losses": [float(x) for x in result.get("restart_losses", [])],
+        }
+    out["speedup"] = out["torch"]["seconds"] / out["cpp"]["seconds"]
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[160, 320])
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--episode", type=int, nargs="*", default=[], metavar="N")
+    parser.add_argument("--out", type=Path, default=RESULTS)
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    gp0_compiled.kernel()  # build it before anything is timed
+    units = []
+    for n in args.sizes:
+        units.append(value_and_grad(n, args.repeats))
+        print(units[-1], flush=True)
+    episodes = []
+    for n in args.episode:
+        episodes.append(episode(n))
+        print(episodes[-1], flush=True)
+    write_json_atomic(
+        args.out,
+        {
+            "command": command_line(),
+            "machine": machine(),
+            "vectorised_kernel": bool(gp0_compiled.kernel().vectorised()),
+            "value_and_grad": units,
+            "episodes": episodes,
+        },
+    )
+
+
+if __name__ == "__main__":
+    main()
