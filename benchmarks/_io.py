@@ -51,17 +51,22 @@ def cpu_model() -> str:
 
 
 def cpu_kind() -> str:
-    """The CPU model with torch's kernel set, e.g. ``"AMD EPYC (AVX2)"``: what a PILCO run's
+    """The CPU model with torch's kernel set, e.g. ``"AMD EPYC (AVX2)"`` (and MKL's code path
+    where ``MKL_CBWR`` pins it: ``"AMD EPYC (AVX2, MKL_CBWR=AVX2)"``): what a PILCO run's
     rounding depends on besides the code, the seed and the thread count."""
     import torch
 
-    return f"{cpu_model()} ({torch.backends.cpu.get_cpu_capability()})"
+    mkl = os.environ.get("MKL_CBWR")
+    pinned = f", MKL_CBWR={mkl}" if mkl else ""
+    return f"{cpu_model()} ({torch.backends.cpu.get_cpu_capability()}{pinned})"
 
 
 def machine() -> dict[str, Any]:
     """What the numbers were measured on, and at which commit. The CPU model and torch's
-    kernel set (``cpu_capability``) are recorded because PILCO runs are bit-identical only on
-    one kind of CPU: other kernels round differently, and a run's chaos does the rest."""
+    kernel set (``cpu_capability``, which ``ATEN_CPU_CAPABILITY`` can pin) are recorded
+    because PILCO runs are bit-identical only on one kind of CPU: other kernels round
+    differently, and a run's chaos does the rest. ``mkl_cbwr`` is MKL's pinned code path, if
+    any."""
     import torch
 
     return {
@@ -70,6 +75,7 @@ def machine() -> dict[str, Any]:
         "processor": platform.processor() or platform.machine(),
         "cpu_model": cpu_model(),
         "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "mkl_cbwr": os.environ.get("MKL_CBWR") or None,
         "cpu_count": os.cpu_count(),
         "torch": torch.__version__,
         "torch_threads": torch.get_num_threads(),

@@ -868,3 +868,44 @@ def test_results_record_the_cpu_and_torch_kernel_set():
     if names:  # Linux on x86; elsewhere the platform's processor
         assert m["cpu_model"] == names[0]
     assert isinstance(m["cpu_model"], str) and m["cpu_model"]
+
+
+def test_a_pinned_mkl_code_path_is_part_of_the_cpu_kind(monkeypatch):
+    """MKL_CBWR changes MKL's rounding, so the kind of CPU that a run records names it."""
+    from benchmarks._io import cpu_kind, machine
+
+    monkeypatch.delenv("MKL_CBWR", raising=False)
+    plain = cpu_kind()
+    assert "MKL_CBWR" not in plain and machine()["mkl_cbwr"] is None
+    monkeypatch.setenv("MKL_CBWR", "AVX2")
+    assert cpu_kind() == plain[:-1] + ", MKL_CBWR=AVX2)"
+    assert machine()["mkl_cbwr"] == "AVX2"
+
+
+def _capability_after_importing_benchmarks(env: dict[str, str]) -> str:
+    import subprocess
+    import sys
+
+    code = "import benchmarks, torch; print(torch.backends.cpu.get_cpu_capability())"
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env
+    )
+    return proc.stdout.strip()
+
+
+def test_pi_bench_pins_torch_kernels_to_avx2_unless_told_otherwise():
+    """Importing benchmarks before torch pins the AVX2 kernel set where the CPU has AVX2 and
+    FMA; a set chosen in the environment is left alone."""
+    import os
+    from pathlib import Path
+
+    cpuinfo = Path("/proc/cpuinfo")
+    flags = set(cpuinfo.read_text().split()) if cpuinfo.exists() else set()
+    if not {"avx2", "fma"} <= flags:
+        pytest.skip("the pin applies to x86-64 CPUs with AVX2 and FMA")
+    env = {k: v for k, v in os.environ.items() if k != "ATEN_CPU_CAPABILITY"}
+    assert _capability_after_importing_benchmarks(env) == "AVX2"
+    assert (
+        _capability_after_importing_benchmarks({**env, "ATEN_CPU_CAPABILITY": "default"})
+        == "DEFAULT"
+    )

@@ -92,7 +92,9 @@ def kernel() -> Any:
         return cpp_extension.load(
             "pi_pilco_gp0_avx2" if vector else "pi_pilco_gp0",
             [str(SOURCE)],
-            extra_cflags=["-O3", *vector],
+            # no contraction of a * b + c into FMAs at the compiler's choice: the rounding is
+            # then the source's, whichever compiler builds it
+            extra_cflags=["-O3", "-ffp-contract=off", *vector],
         )
     except Exception as why:  # a compiler error: say what failed, not the build log alone
         raise RuntimeError(
