@@ -9,8 +9,10 @@ else the sparse GP on 300 inducing points, as the study's config):
   from the torch path's (relative to the largest entry);
 * with ``--episode``: one episode's whole policy optimisation (the config's warm start and
   three screened restarts, one after the other) on each backend from the same data and
-  policy: its seconds, best predicted loss and each start's. The two optimisations part at
-  rounding and may end at different policies (PILCO's optimisation is chaotic).
+  policy: its seconds, evaluations (values and gradients), seconds per evaluation, best
+  predicted loss and each start's. The two optimisations part at rounding, so they may use
+  different numbers of evaluations and end at different policies (PILCO's optimisation is
+  chaotic): compare the seconds per evaluation.
 
 Usage: ``python -m benchmarks.bench_moments_backend [--sizes 160 320] [--repeats 7]
 [--episode 320] [--out benchmarks/results/moments_backend.json]``
@@ -85,14 +87,29 @@ def episode(n: int) -> dict[str, Any]:
                 p.copy_(v)
         model._torch_gen.set_state(generator)
         model.moments_backend = backend
+        calls = [0]
+        predict = model._predict_trajectory
+
+        def counted(*args: Any, _predict: Any = predict, _calls: list[int] = calls) -> Any:
+            _calls[0] += 1
+            return _predict(*args)
+
+        model._predict_trajectory = counted
         start = time.perf_counter()
         result = model._optimise_policy()
+        seconds = time.perf_counter() - start
+        del model._predict_trajectory
         out[backend] = {
-            "seconds": time.perf_counter() - start,
+            "seconds": seconds,
+            "evaluations": calls[0],
+            "seconds_per_evaluation": seconds / calls[0],
             "best_loss": float(result["best_loss"]),
             "restart_losses": [float(x) for x in result.get("restart_losses", [])],
         }
-    out["speedup"] = out["torch"]["seconds"] / out["cpp"]["seconds"]
+    # the two optimisations part at rounding and may use different numbers of evaluations
+    out["speedup_per_evaluation"] = (
+        out["torch"]["seconds_per_evaluation"] / out["cpp"]["seconds_per_evaluation"]
+    )
     return out
 
 

@@ -119,8 +119,8 @@ class PILCOSettings:
     :param moments_backend: who computes the GP moment matching (gp0) of
         ``propagation="moments"``: ``"torch"`` (default), torch operations, or ``"cpp"``, the
         same maths as compiled loops (:mod:`pi_pilco.moments.gp0_compiled`; built on first use,
-        needs a C++ compiler and ``ninja``): 1.7x faster per policy evaluation of the
-        cart-pole at 300 inducing points, and equal to the torch path to rounding, not bit
+        needs a C++ compiler and ``ninja``): 1.7-1.8x faster per policy evaluation of
+        the cart-pole at 300 inducing points, and equal to the torch path to rounding, not bit
         for bit, so a run with one backend does not reproduce a run with the other.
     :param n_threads: torch threads for :meth:`~pi_pilco.PiPILCO.learn` and
         :meth:`~pi_pilco.PiPILCO.predict_trajectory`, set for the call and restored

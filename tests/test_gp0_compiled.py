@@ -196,3 +196,13 @@ def test_pilco_on_the_kernel_predicts_as_on_torch_and_keeps_the_setting(
     assert model.num_timesteps == STEPS + 10
     model.save(tmp_path / "cart")
     assert PiPILCO.load(tmp_path / "cart.zip").moments_backend == "cpp"
+
+
+def test_inconsistent_shapes_are_refused_not_read_out_of_bounds(kernel: object) -> None:
+    p = _make_gp(n=6, D=3, E=2, seed=97, with_iK=False)
+    m, S = torch.zeros(3, dtype=DT), torch.eye(3, dtype=DT)
+    bad = GPMomentParams(p.X, p.beta[:, :4], None, p.lengthscales, p.signal_variance)
+    with pytest.raises(RuntimeError, match=r"beta must be \(E, n\)"):
+        compiled.gp0_compiled(bad, m, S)
+    with pytest.raises(RuntimeError, match="disagree on D"):
+        compiled.gp0_compiled(p, torch.zeros(4, dtype=DT), torch.eye(4, dtype=DT))

@@ -274,6 +274,10 @@ std::vector<torch::Tensor> forward(torch::Tensor m, torch::Tensor S, torch::Tens
   m = m.contiguous(), S = S.contiguous(), X = X.contiguous(), beta = beta.contiguous();
   ell = ell.contiguous(), sf2 = sf2.contiguous();
   const int64_t D = m.size(0), n = X.size(0), E = ell.size(0);
+  TORCH_CHECK(S.size(0) == D && S.size(1) == D && X.size(1) == D && ell.size(1) == D,
+              "gp0 kernel: m (D,), S (D, D), X (n, D) and the lengthscales (E, D) disagree on D");
+  TORCH_CHECK(beta.size(0) == E && beta.size(1) == n && sf2.size(0) == E,
+              "gp0 kernel: beta must be (E, n) and the signal variances (E,)");
   const Layout lay(E, D);
   const int64_t P = lay.P, G = lay.G, J = lay.J, k = lay.k, mp = (n + 3) / 4 * 4;
   const bool has_b = Bp.numel() > 0;
