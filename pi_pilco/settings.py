@@ -18,13 +18,12 @@ from typing import Any
 import numpy as np
 
 from pi_pilco.angles import angle_pairs
+from pi_pilco.moments.gp0_compiled import BACKENDS as MOMENTS_BACKENDS
 
 __all__ = ["PROPAGATIONS", "PILCOSettings", "SettingsAttributes"]
 
 #: the ways of computing the predicted return (:attr:`PILCOSettings.propagation`)
 PROPAGATIONS = ("moments", "particles")
-#: implementations of gp0, see :func:`pi_pilco.moments.gp0_compiled.moments_backend`
-MOMENTS_BACKENDS = ("torch", "cpp")
 
 
 def _is_int(value: Any) -> bool:
