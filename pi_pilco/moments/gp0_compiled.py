@@ -9,7 +9,7 @@ AVX2 and FMA where the CPU has them). The results agree with the torch path to r
 bit for bit, so a PILCO run with one backend does not reproduce a run with the other.
 
 The kernel is built on first use with :func:`torch.utils.cpp_extension.load` (a C++ compiler
-and ``ninja``: ``pip install ninja``; about a minute, then cached by torch).
+and ``ninja``: ``pip install ninja``; about 40 s, then cached by torch).
 """
 
 from __future__ import annotations
