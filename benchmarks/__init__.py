@@ -9,18 +9,14 @@ Set ``ATEN_CPU_CAPABILITY`` (e.g. to ``avx512``) to choose another set.
 
 import os
 import sys
-from pathlib import Path
+
+from benchmarks._io import cpu_flags  # no torch: it must not be imported before the pin
 
 
 def _pin_torch_kernels() -> None:
     if "ATEN_CPU_CAPABILITY" in os.environ or "torch" in sys.modules:
         return
-    try:
-        lines = Path("/proc/cpuinfo").read_text().splitlines()
-    except OSError:  # not Linux: leave torch's choice
-        return
-    flags = next((ln.split(":", 1)[1].split() for ln in lines if ln.startswith("flags")), [])
-    if {"avx2", "fma"} <= set(flags):
+    if {"avx2", "fma"} <= cpu_flags():  # no flags (not Linux): leave torch's choice
         os.environ["ATEN_CPU_CAPABILITY"] = "avx2"
 
 

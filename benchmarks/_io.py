@@ -39,15 +39,25 @@ def git_revision() -> str:
     return f"{rev}+dirty" if dirty else rev or "unknown"
 
 
-def cpu_model() -> str:
-    """The CPU's model name (Linux: ``/proc/cpuinfo``), else the platform's processor."""
+def _cpuinfo(field: str) -> str | None:
+    """The first value of ``field`` in ``/proc/cpuinfo`` (Linux), or None."""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
+            if line.startswith(field):
                 return line.split(":", 1)[1].strip()
     except OSError:
         pass
-    return platform.processor() or platform.machine()
+    return None
+
+
+def cpu_model() -> str:
+    """The CPU's model name (Linux: ``/proc/cpuinfo``), else the platform's processor."""
+    return _cpuinfo("model name") or platform.processor() or platform.machine()
+
+
+def cpu_flags() -> set[str]:
+    """The CPU's feature flags (Linux: ``/proc/cpuinfo``; empty elsewhere)."""
+    return set((_cpuinfo("flags") or "").split())
 
 
 def cpu_kind() -> str:

@@ -897,11 +897,10 @@ def test_pi_bench_pins_torch_kernels_to_avx2_unless_told_otherwise():
     """Importing benchmarks before torch pins the AVX2 kernel set where the CPU has AVX2 and
     FMA; a set chosen in the environment is left alone."""
     import os
-    from pathlib import Path
 
-    cpuinfo = Path("/proc/cpuinfo")
-    flags = set(cpuinfo.read_text().split()) if cpuinfo.exists() else set()
-    if not {"avx2", "fma"} <= flags:
+    from benchmarks._io import cpu_flags
+
+    if not {"avx2", "fma"} <= cpu_flags():
         pytest.skip("the pin applies to x86-64 CPUs with AVX2 and FMA")
     env = {k: v for k, v in os.environ.items() if k != "ATEN_CPU_CAPABILITY"}
     assert _capability_after_importing_benchmarks(env) == "AVX2"
