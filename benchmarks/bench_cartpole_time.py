@@ -81,6 +81,23 @@ def _value_and_grad(model: Any) -> None:
     model.predict_trajectory()[2].sum().backward()
 
 
+def _start_state(model: Any) -> Any:
+    """What :func:`_restart` needs to run an optimisation again from here: the policy's
+    parameters and the model's random state."""
+    return [p.detach().clone() for p in model.policy.parameters()], model._torch_gen.get_state()
+
+
+def _restart(model: Any, state: Any) -> None:
+    """Put the policy and the random state back to :func:`_start_state`'s ``state``."""
+    import torch
+
+    params, generator = state
+    with torch.no_grad():
+        for p, v in zip(model.policy.parameters(), params, strict=True):
+            p.copy_(v)
+    model._torch_gen.set_state(generator)
+
+
 def unit_costs(n: int, sparse_threshold: int, num_inducing: int, repeats: int) -> dict[str, Any]:
     """GP fit and value-and-gradient seconds at ``n`` points (run in a fresh process)."""
     import numpy as np
@@ -162,8 +179,7 @@ def episode_costs(n: int) -> dict[str, Any]:
     keys = ("policy_iterations", "policy_restarts", "restart_screen_iterations")
     settings = {k: model_cfg[k] for k in (*keys, "sparse_threshold", "num_inducing")}
     model, gp_fit = _model_at(n, **settings)
-    start_params = [p.detach().clone() for p in model.policy.parameters()]
-    generator = model._torch_gen.get_state()
+    initial = _start_state(model)
     out: dict[str, Any] = {"n": n, "gp_fit_s": gp_fit, **settings}
     ends = []
     traces: list[dict[str, Any]] = []
@@ -177,10 +193,7 @@ def episode_costs(n: int) -> dict[str, Any]:
 
     model._lbfgs_policy = traced
     for parallel in (False, True):
-        with torch.no_grad():
-            for p, v in zip(model.policy.parameters(), start_params, strict=True):
-                p.copy_(v)
-        model._torch_gen.set_state(generator)
+        _restart(model, initial)
         model.parallel_restarts = parallel
         start = time.perf_counter()
         result = model._optimise_policy()

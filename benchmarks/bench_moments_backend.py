@@ -28,7 +28,7 @@ from typing import Any
 import torch
 
 from benchmarks._io import command_line, machine, write_json_atomic
-from benchmarks.bench_cartpole_time import _model_at, _value_and_grad
+from benchmarks.bench_cartpole_time import _model_at, _restart, _start_state, _value_and_grad
 from pi_pilco.moments import gp0_compiled
 
 RESULTS = Path(__file__).resolve().parent / "results" / "moments_backend.json"
@@ -36,11 +36,24 @@ RESULTS = Path(__file__).resolve().parent / "results" / "moments_backend.json"
 SPARSE = {"sparse_threshold": 100, "num_inducing": 300}
 
 
-def _gradient(model: Any) -> tuple[float, torch.Tensor]:
+def value_and_gradient(model: Any, horizon: int | None = None) -> tuple[float, torch.Tensor]:
+    """The predicted return over ``horizon`` steps (default: the model's) and its gradient
+    with respect to the policy, flattened."""
     model.policy.zero_grad()
-    value = model.predict_trajectory()[2].sum()
+    value = model.predict_trajectory(horizon=horizon)[2].sum()
     value.backward()
-    return float(value.detach()), torch.cat([p.grad.reshape(-1) for p in model.policy.parameters()])
+    grads = torch.cat([p.grad.reshape(-1) for p in model.policy.parameters()])
+    return float(value.detach()), grads
+
+
+def differences(ref: tuple[float, torch.Tensor], new: tuple[float, torch.Tensor]) -> dict:
+    """How far ``new`` is from ``ref`` (both :func:`value_and_gradient`): the value's relative
+    difference, and the gradient's relative to its largest entry."""
+    (v0, g0), (v1, g1) = ref, new
+    return {
+        "value": abs(v1 - v0) / abs(v0),
+        "gradient": float((g1 - g0).abs().max() / g0.abs().max()),
+    }
 
 
 def value_and_grad(n: int, repeats: int) -> dict[str, Any]:
@@ -50,7 +63,7 @@ def value_and_grad(n: int, repeats: int) -> dict[str, Any]:
     found = {}
     for backend in seconds:  # warm-up (and the kernel's build), and the values compared
         model.moments_backend = backend
-        found[backend] = _gradient(model)
+        found[backend] = value_and_gradient(model)
     for _ in range(repeats):
         for backend, times in seconds.items():
             model.moments_backend = backend
@@ -58,14 +71,14 @@ def value_and_grad(n: int, repeats: int) -> dict[str, Any]:
             _value_and_grad(model)
             times.append(time.perf_counter() - start)
     median = {k: sorted(v)[len(v) // 2] for k, v in seconds.items()}
-    (v_t, g_t), (v_c, g_c) = found["torch"], found["cpp"]
+    apart = differences(found["torch"], found["cpp"])
     return {
         "n": n,
         "gp_points": int(model.dynamics.moment_params().X.shape[0]),
         "value_and_grad_s": median,
         "speedup": median["torch"] / median["cpp"],
-        "return_relative_difference": abs(v_c - v_t) / abs(v_t),
-        "gradient_relative_difference": float((g_c - g_t).abs().max() / g_t.abs().max()),
+        "return_relative_difference": apart["value"],
+        "gradient_relative_difference": apart["gradient"],
         "repeats": repeats,
     }
 
@@ -78,14 +91,10 @@ def episode(n: int) -> dict[str, Any]:
     cfg = algo_config("pilco", "cartpole", None)["model"]
     keys = ("policy_iterations", "policy_restarts", "restart_screen_iterations")
     model, _ = _model_at(n, **SPARSE, **{k: cfg[k] for k in keys})
-    start_params = [p.detach().clone() for p in model.policy.parameters()]
-    generator = model._torch_gen.get_state()
+    initial = _start_state(model)
     out: dict[str, Any] = {"n": n, **{k: cfg[k] for k in keys}}
     for backend in ("torch", "cpp"):
-        with torch.no_grad():
-            for p, v in zip(model.policy.parameters(), start_params, strict=True):
-                p.copy_(v)
-        model._torch_gen.set_state(generator)
+        _restart(model, initial)
         model.moments_backend = backend
         calls = [0]
         predict = model._predict_trajectory

@@ -17,33 +17,15 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import Any
 
 import torch
 
 from benchmarks._io import command_line, machine, write_json_atomic
 from benchmarks.bench_cartpole_time import _model_at
-from benchmarks.bench_moments_backend import SPARSE
+from benchmarks.bench_moments_backend import SPARSE, differences, value_and_gradient
 from pi_pilco.moments import gp0_plan
 
 HORIZONS = (1, 5, 10, 20, 40, 60)
-
-
-def _value_and_gradient(model: Any, horizon: int) -> tuple[float, torch.Tensor]:
-    model.policy.zero_grad()
-    value = model.predict_trajectory(horizon=horizon)[2].sum()
-    value.backward()
-    grads = torch.cat([p.grad.reshape(-1) for p in model.policy.parameters()])
-    return float(value.detach()), grads
-
-
-def _differences(ref: tuple[float, torch.Tensor], new: tuple[float, torch.Tensor]) -> dict:
-    """Relative differences: of the value, and of the gradient to its largest entry."""
-    (v0, g0), (v1, g1) = ref, new
-    return {
-        "value": abs(v1 - v0) / abs(v0),
-        "gradient": float((g1 - g0).abs().max() / g0.abs().max()),
-    }
 
 
 def main() -> None:
@@ -56,19 +38,19 @@ def main() -> None:
     rows = []
     for horizon in HORIZONS:
         model.moments_backend = "torch"
-        ref = _value_and_gradient(model, horizon)
+        ref = value_and_gradient(model, horizon)
         block = gp0_plan.BLOCK
         gp0_plan.BLOCK = 1 << 15
         try:
-            reblocked = _value_and_gradient(model, horizon)
+            reblocked = value_and_gradient(model, horizon)
         finally:
             gp0_plan.BLOCK = block
         model.moments_backend = "cpp"
-        compiled = _value_and_gradient(model, horizon)
+        compiled = value_and_gradient(model, horizon)
         row = {
             "horizon": horizon,
-            "cpp_vs_torch": _differences(ref, compiled),
-            "torch_reblocked_vs_torch": _differences(ref, reblocked),
+            "cpp_vs_torch": differences(ref, compiled),
+            "torch_reblocked_vs_torch": differences(ref, reblocked),
         }
         rows.append(row)
         print(row, flush=True)
