@@ -7,7 +7,9 @@
 # three fresh policies per episode are screened for 20 L-BFGS iterations; the GP turns sparse
 # past 100 points, on at most 300 inducing points (with 100, Π-PILCO tuning seeds 104 and 107
 # stalled with the pole swinging through upright; with 300 they solved it in 8 and 11
-# episodes). The evaluation runs 10 s. What else was tried and what it gave: docs/notes.md.
+# episodes). The evaluation runs 10 s. The moment matching runs on the compiled gp0 kernel
+# (moments_backend cpp: 1.8x faster per evaluation than the torch path, equal to rounding; it
+# needs ninja and a C++ compiler). What else was tried and what it gave: docs/notes.md.
 env: pi_mdp/CartpoleSwingup-v0
 model:
   horizon: 60
@@ -21,6 +23,7 @@ model:
   sparse_threshold: 100     # above this many GP points ...
   num_inducing: 300         # ... a sparse GP on at most this many inducing points
   angle_observations: [[1, 2]]   # (cos θ, sin θ) at observation indices 1 and 2
+  moments_backend: cpp      # gp0 in compiled C++ (pi_pilco/moments/gp0_kernel.cpp)
   policy_kwargs: {n_basis: 50}
 train:
   max_episodes: 16          # 1 random + 15 learned = 64 s of interaction at most
