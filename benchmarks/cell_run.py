@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import json
 import shutil
+import time
 from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from benchmarks._io import encode_array, write_json_atomic
+from benchmarks._io import cpu_kind, encode_array, write_json_atomic
 from benchmarks.cells import Cell, cell_config, cell_grids, estimated_grids
 from benchmarks.locks import cell_lock
 from benchmarks.registry import ConfigError
@@ -246,6 +247,7 @@ def evaluate_cell(
             if context == "estimated":
                 estimator = cell_context_estimator(cell, folder, interval)
         grid = make_grid(cell.env_id, grid_name)
+        start = time.perf_counter()
         res = evaluate(
             policy,
             cell.env_id,
@@ -265,6 +267,9 @@ def evaluate_cell(
             "mass_multipliers": grid.mass_multipliers.tolist(),
             "length_multipliers": grid.length_multipliers.tolist(),
             "meta": res.meta,
+            # where a cell's time goes: the evaluation beside train.json's training seconds
+            "wall_seconds": time.perf_counter() - start,
+            "cpu": cpu_kind(),
             "rows": res.summary(),
             "returns": np.round(res.returns, 6).tolist(),
             # last natural observation of every episode: any success criterion can be

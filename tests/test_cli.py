@@ -497,6 +497,7 @@ def test_evaluate_with_an_estimated_context_keeps_the_estimates(tmp_path):
     done = sweep_module.evaluate_cell(pi, folder, study_config(path), context="estimated")
     record = json.loads((folder / "estimated_mass_length.json").read_text())
     assert record == done["mass_length"] and record["meta"]["context"] == "estimated"
+    assert record["wall_seconds"] > 0 and "(" in record["cpu"]
     assert record["estimator"]["estimate"] == ["m", "l"]
     assert record["estimator"]["fixed_at_nominal"] == ["g"]
     assert sorted(record["estimates"]) == ["10", "20"]
