@@ -1,8 +1,9 @@
 """PILCO's reliability at its training context, from the cells' ``train.json``: per system and
 variant, how many seeds solved it (strict success ≥ the stopping target on the stopping
 test's start states), the median number of episodes and the median wall time to solve, the
-median and summed wall time over all seeds (what the group cost), and where the wall time
-went (GP fits, policy optimisation, stopping tests, the rest).
+median and summed wall time over all seeds (what the group cost), where the wall time went
+(GP fits, policy optimisation, stopping tests, the rest), and the median wall time of a
+cell's evaluation over the study's grids (where its files record it).
 
 Works on any folder of cells, evaluated or not (a study, or a tuning folder of ``pi-bench
 train`` runs): ``python -m benchmarks.reliability benchmarks/results/tuning/<folder>``
@@ -23,6 +24,7 @@ from benchmarks._io import command_line, write_json_atomic
 from benchmarks.registry import SYSTEM_OF_ENV
 
 __all__ = [
+    "evaluation_seconds",
     "parallel_restarts_of",
     "reliability",
     "reliability_rows",
@@ -31,14 +33,27 @@ __all__ = [
 ]
 
 
-def _records(root: Path) -> list[dict[str, Any]]:
-    """The PILCO cells' training records under ``root/cells``, in folder order."""
-    out = []
+def _records(root: Path) -> tuple[list[dict[str, Any]], list[float | None]]:
+    """The PILCO cells' training records under ``root/cells``, in folder order, and each
+    cell's :func:`evaluation_seconds`."""
+    out, evaluations = [], []
     for path in sorted((root / "cells").glob("*/train.json")):
         record = json.loads(path.read_text())
         if record.get("algo") == "pilco":
             out.append(record)
-    return out
+            evaluations.append(evaluation_seconds(path.parent))
+    return out, evaluations
+
+
+def evaluation_seconds(folder: Path) -> float | None:
+    """The wall seconds of a cell's evaluations (its ``eval_*.json`` and ``estimated_*.json``
+    files together), or None where there are none or one does not record its time (files
+    written before they did)."""
+    files = sorted(folder.glob("eval_*.json")) + sorted(folder.glob("estimated_*.json"))
+    seconds = [json.loads(p.read_text()).get("wall_seconds") for p in files]
+    if not seconds or any(s is None for s in seconds):
+        return None
+    return float(sum(seconds))
 
 
 def _wall(record: dict[str, Any]) -> float:
@@ -70,17 +85,26 @@ def time_split(records: list[dict[str, Any]]) -> dict[str, float | None]:
     }
 
 
-def reliability(records: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+def reliability(
+    records: list[dict[str, Any]], evaluations: list[float | None] | None = None
+) -> dict[str, dict[str, Any]]:
     """Per ``"<system>/<variant>"``: seeds, those solved, and the medians over the solved.
 
     :param records: PILCO ``train.json`` records.
+    :param evaluations: each record's cell's :func:`evaluation_seconds` (None: not known).
     """
     by_group: dict[str, list[dict[str, Any]]] = defaultdict(list)
-    for r in records:
-        by_group[f"{SYSTEM_OF_ENV[r['env_id']]}/{r['variant']}"].append(r)
+    evaluated: dict[str, list[float]] = defaultdict(list)
+    for i, r in enumerate(records):
+        group = f"{SYSTEM_OF_ENV[r['env_id']]}/{r['variant']}"
+        by_group[group].append(r)
+        seconds = None if evaluations is None else evaluations[i]
+        if seconds is not None:
+            evaluated[group].append(seconds)
     out = {}
     for group, rs in sorted(by_group.items()):
         solved = [r for r in rs if r["solved"]]
+        timed = evaluated[group]
         out[group] = {
             "seeds": sorted(int(r["seed"]) for r in rs),
             "solved_seeds": sorted(int(r["seed"]) for r in solved),
@@ -98,6 +122,9 @@ def reliability(records: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
             # the whole group's cost, failures (which run to the cap) included
             "total_wall_seconds": float(sum(_wall(r) for r in rs)),
             "time_split": time_split(rs),
+            # a cell's evaluation over the study's grids, after its training
+            "median_evaluation_seconds": float(np.median(timed)) if timed else None,
+            "evaluations_timed": len(timed),
         }
     return out
 
@@ -121,6 +148,11 @@ def reliability_rows(summary: dict[str, dict[str, Any]]) -> list[dict[str, Any]]
                 ),
                 "time: GP / policy / test / other (%)": " / ".join(
                     "—" if v is None else f"{100 * v:.0f}" for v in s["time_split"].values()
+                ),
+                "evaluation, median (s)": (
+                    "—"
+                    if s.get("median_evaluation_seconds") is None
+                    else f"{s['median_evaluation_seconds']:.0f} ({s['evaluations_timed']} cells)"
                 ),
                 "unsolved seeds": ", ".join(
                     str(x) for x in s["seeds"] if x not in s["solved_seeds"]
@@ -170,10 +202,10 @@ def main(argv: list[str] | None = None) -> None:
     from benchmarks.report import _markdown_table
 
     root = Path(args.folder)
-    records = _records(root)
+    records, evaluations = _records(root)
     if not records:
         raise SystemExit(f"{root}: no PILCO cell with a train.json under {root / 'cells'}")
-    summary = reliability(records)
+    summary = reliability(records, evaluations)
     print(_markdown_table(reliability_rows(summary)))
     write_json_atomic(root / "reliability.json", {"command": command_line(), "groups": summary})
 

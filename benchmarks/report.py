@@ -368,14 +368,21 @@ def _write_report(root: Path, report: Path, command: str, figures: bool) -> Path
         from benchmarks.plots import all_figures
 
         figure_paths = all_figures(agg, groups, report, oracles)
-    from benchmarks.reliability import reliability, reliability_rows, training_rows
+    from benchmarks.reliability import (
+        evaluation_seconds,
+        reliability,
+        reliability_rows,
+        training_rows,
+    )
 
-    trained = [
-        data["train"]
+    pilco_cells = [
+        data
         for (_, algo, _), seeds in sorted(groups.items())
         if algo == "pilco"
         for _, data in sorted(seeds.items())
     ]
+    trained = [data["train"] for data in pilco_cells]
+    evaluations = [evaluation_seconds(Path(data["folder"])) for data in pilco_cells]
     pilco_rows = training_rows(trained)
     text = [
         "# Generalisation study",
@@ -425,7 +432,7 @@ def _write_report(root: Path, report: Path, command: str, figures: bool) -> Path
         "Seeds that solved the training context (strict success at least 0.9 on the "
         "stopping test's start states) within the episode cap, and the medians over them:",
         "",
-        _markdown_table(reliability_rows(reliability(trained))),
+        _markdown_table(reliability_rows(reliability(trained, evaluations))),
         "",
         _markdown_table(pilco_rows),
         "",

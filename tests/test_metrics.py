@@ -231,10 +231,17 @@ def test_reliability_counts_solved_seeds_and_takes_medians_over_them(tmp_path):
         record("pi", 102, False, 16, 900.0),
         record("natural", 100, True, 5, 250.0, tests_timed=False),
     ]
+    # evaluation files: Π seeds 100 and 101 timed (30 + 10 s, 50 s), seed 102 has an older
+    # file without its time, the natural seed none at all
+    evaluations = {100: [30.0, 10.0], 101: [50.0], 102: [None]}
     for r in cells:
         folder = tmp_path / "cells" / f"pendulum-pilco-{r['variant']}-seed{r['seed']}"
         folder.mkdir(parents=True)
         (folder / "train.json").write_text(json.dumps(r))
+        if r["variant"] == "pi":
+            for i, seconds in enumerate(evaluations[r["seed"]]):
+                timed = {} if seconds is None else {"wall_seconds": seconds}
+                (folder / f"eval_grid{i}.json").write_text(json.dumps(timed))
     main([str(tmp_path)])
     summary = json.loads((tmp_path / "reliability.json").read_text())["groups"]
     pi = summary["pendulum/pi"]
@@ -254,6 +261,11 @@ def test_reliability_counts_solved_seeds_and_takes_medians_over_them(tmp_path):
     assert rows["pi"]["wall, all seeds: median (s) / total (h)"] == "300 / 0.4"
     assert rows["pi"]["solved"] == "2 of 3" and rows["pi"]["unsolved seeds"] == "102"
     assert rows["natural"]["unsolved seeds"] == "—"
+    # the median evaluation over the cells that timed theirs: of 40 and 50 s
+    assert (pi["median_evaluation_seconds"], pi["evaluations_timed"]) == (45.0, 2)
+    assert rows["pi"]["evaluation, median (s)"] == "45 (2 cells)"
+    assert natural["median_evaluation_seconds"] is None
+    assert rows["natural"]["evaluation, median (s)"] == "—"
     with pytest.raises(SystemExit, match="no PILCO cell"):
         main([str(tmp_path / "empty")])
 
