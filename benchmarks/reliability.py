@@ -151,7 +151,7 @@ def reliability_rows(summary: dict[str, dict[str, Any]]) -> list[dict[str, Any]]
                 ),
                 "evaluation, median (s)": (
                     "—"
-                    if s.get("median_evaluation_seconds") is None
+                    if s["median_evaluation_seconds"] is None
                     else f"{s['median_evaluation_seconds']:.0f} ({s['evaluations_timed']} cells)"
                 ),
                 "unsolved seeds": ", ".join(
